@@ -188,6 +188,21 @@ def test_on_centre_vial_goes_into_the_vacant_slot(cell, scenario):
     assert released['vial_tilt'] < 0.05
 
 
+def test_a_held_vial_10_mm_deep_is_inside_before_it_touches_the_floor(cell, scenario):
+    # The orchestrator's descents end 10 mm below the rack top, 6 mm above the slot floor.
+    cell.reset(2)
+    pick(cell)
+    slot = vacant_slot(cell.truth())
+    _descend(cell, slot, (0.0, 0.0), 0.010)
+    held = cell.truth()
+    assert held['vial_state'] == 'in_slot' and held['vial_slot'] == slot
+    # Only 3 mm in, it is not yet inside: part way.
+    cell.reset(2)
+    pick(cell)
+    _descend(cell, slot, (0.0, 0.0), 0.003)
+    assert cell.truth()['vial_state'] == 'partial'
+
+
 @pytest.mark.parametrize('axis', [0, 1], ids=['along_grip_axis', 'along_pad'])
 def test_off_centre_vial_catches_on_the_rim_and_the_wrench_rises(cell, scenario, axis):
     cell.reset(4)

@@ -35,6 +35,12 @@ _SEATED_HEIGHT = 0.003
 _SEATED_TILT = 0.2
 # Below the top face by more than this, a vial over a hole is partly in the slot.
 _PARTIAL_DEPTH = 0.001
+# A vial still in the fingers counts as fully inside a slot (the paper's success: "fully
+# inserted into the rack before being released") when it stands upright within the hole's
+# clearance with its bottom this far below the top face: past the lead-in (at most 1 mm) and
+# the depth a vial jammed on the rim's edge reaches (a few mm), and above the orchestrator's
+# descent depth (10 mm), so that a held vial need not touch the floor.
+_INSERTED_DEPTH = 0.005
 # Finger speed under which a finger counts as stopped [m/s].
 _FINGER_STILL = 0.002
 
@@ -859,7 +865,8 @@ class Cell:
         floor = -(t['height'] - t['plate_thickness'])
         over_hole = lateral[nearest] < r_hole
         if over_hole and lateral[nearest] <= r_hole - r_vial + 0.0005 and \
-                local[2] <= floor + _SEATED_HEIGHT and tilt <= _SEATED_TILT:
+                tilt <= _SEATED_TILT and (local[2] <= floor + _SEATED_HEIGHT or (
+                    self._grasped and local[2] <= -_INSERTED_DEPTH)):
             return 'in_slot', nearest
         if over_hole and local[2] < -_PARTIAL_DEPTH:
             return 'partial', nearest

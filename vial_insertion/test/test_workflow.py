@@ -45,8 +45,10 @@ class FakeCell:
                  with_truth=True, with_width=True, vial_at_pickup=True, detect_fail=False,
                  no_target=False, refine_fail=False, detect_timeout=False, drop_on_move=None,
                  cancel_on_move=None, cancel_on_phase=None, fault_on_descent=None,
-                 no_monitor=False, overshoot=0.0):
+                 no_monitor=False, overshoot=0.0, tips_in=False):
         self.config = config
+        # A vial let go on the rim tips into the slot it overhangs (a pushed, released vial).
+        self.tips_in = tips_in
         self.rows, self.columns = rows, columns
         xs = (np.arange(columns) - (columns - 1) / 2.0) * PITCH + rack_centre[0]
         ys = (np.arange(rows) - (rows - 1) / 2.0) * PITCH + rack_centre[1]
@@ -267,8 +269,8 @@ class FakeCell:
         self.grasped = False
         height, kind, slot = self.surface(xy)
         self.vial = np.array([xy[0], xy[1], min(bottom, max(height, 0.0))])
-        if kind == 'slot':
-            self.vial[2] = height
+        if kind == 'slot' or (kind == 'rim' and self.tips_in):
+            self.vial[2] = height if kind == 'slot' else self.rack_top - 0.016
             self.vial_state, self.vial_slot = workflow.VIAL_IN_SLOT, slot
         elif kind == 'rim':
             self.vial_state, self.vial_slot = workflow.VIAL_ON_RACK, slot
@@ -370,9 +372,10 @@ class FakeCell:
         if self.grasped:
             height, kind, i = self.surface(self.vial_xy())
             bottom = self.vial_bottom()
+            # As the cell's truth: a held vial in a hole is fully inside 5 mm deep (or seated).
             if kind == 'slot' and bottom < self.rack_top - 0.002:
-                state = workflow.VIAL_IN_SLOT if bottom <= height + 0.0005 \
-                    else workflow.VIAL_PARTIAL
+                inside = bottom <= height + 0.0005 or bottom <= self.rack_top - 0.005
+                state = workflow.VIAL_IN_SLOT if inside else workflow.VIAL_PARTIAL
                 slot = i
             else:
                 state, slot = workflow.VIAL_IN_GRASP, -1
@@ -791,6 +794,20 @@ def test_the_papers_margin_free_test_releases_on_the_rim_and_the_truth_says_so()
     assert robot.success and not robot.judged_from_truth
     # The margin (beyond the paper) searches instead, and succeeds.
     assert run(FakeCell(detection_error=(0.003, 0.0)), 'force').success
+
+
+def test_a_vial_that_slides_in_only_after_the_release_is_no_success():
+    # The paper: "successful if the vial is fully inserted into the rack before being
+    # released". The visual baseline pushes a vial 3 mm off onto the rim and lets it go; here
+    # it then tips into the slot. The truth at the release (still held, on the rim) decides.
+    cell = FakeCell(refine_error=(0.003, 0.0), tips_in=True)
+    outcome = run(cell, 'visual')
+    assert outcome.released and cell.vial_state == workflow.VIAL_IN_SLOT
+    assert not outcome.success and outcome.failure_reason == 'rim'
+    assert 'on the rim' in outcome.message and 'slid in' in outcome.message
+    assert outcome.inserted_slot == cell.target_slot
+    # Lowered on centre it is inside before the release: success, the same cell.
+    assert run(FakeCell(tips_in=True), 'visual').success
 
 
 def test_a_rack_lower_than_nominal_needs_the_margin():

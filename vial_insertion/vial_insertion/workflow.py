@@ -73,10 +73,13 @@ Decisions documented here:
   the release command; for a trial that did not release, to the moment it failed.
 - Peak contact force: in simulation the truth's peak vial-rack force; on a real robot the
   largest ``peak_force`` the stop events reported (the monitor's own estimate).
-- Judging: in simulation from the truth read after the retreat (the released vial has settled):
-  in the targeted slot is success; in another slot 'wrong_slot'; on the rack, jammed part way
-  or fallen 'rim' (the message says which). On a real robot (``truth()`` is None) a released
-  vial is judged by the paper's own test at the release.
+- Judging, in simulation, as the paper defines success ("fully inserted into the rack before
+  being released"): from the truth read at the release, before the fingers open, with the vial
+  still held. Fully inside the targeted slot is success; inside another slot 'wrong_slot'; on
+  the rim or jammed part way 'rim'. The truth read after the retreat must agree (a vial pulled
+  out with the fingers is judged by where it settled); a vial that was on the rim and slid in
+  after the release is no success (the message says so). On a real robot (``truth()`` is
+  None) a released vial is judged by the paper's own test at the release.
 - Port errors: ``PortTimeout`` ends the trial with 'timeout', ``PortError`` with 'error' (after
   the same recovery); any other exception is a bug and propagates.
 
@@ -890,6 +893,7 @@ class InsertContext:
         self.holding = False
         self.released = False
         self.placed_at_release = False
+        self.truth_at_release = None
         self.release_position = None
         self.descent_points = []
         self.phases = []
@@ -1160,6 +1164,12 @@ class InsertContext:
                    f' at GRIP_z {grip_z:.4f} m')
         self._t_end = self.port.now()
         self.release_position = tuple(float(v) for v in self.tcp_position())
+        # The paper judges the vial before it is let go (None on a real robot). A truth that
+        # cannot be read is no reason to keep the vial: the verdict then says so.
+        try:
+            self.truth_at_release = self.port.truth()
+        except PortError:
+            self.truth_at_release = None
         opened = self.port.gripper(GRIPPER_MOVE, c.release_width, c.grip_force)
         if not opened.success:
             self.abort(FAILURE_ERROR, f'the gripper did not release: {opened.message}')
@@ -1256,7 +1266,7 @@ class InsertContext:
             if truth.vial_state == VIAL_IN_SLOT:
                 inserted = int(truth.vial_slot)
             if self.released:
-                success, failure, verdict = self._verdict(truth)
+                success, failure, verdict = self._verdict(self.truth_at_release, truth)
                 message = '; '.join(m for m in (verdict, message) if m)
             peak = float(truth.peak_contact_force)
         else:
@@ -1282,8 +1292,37 @@ class InsertContext:
             phases=tuple(self.phases), released=self.released, vial_held=self.holding,
             ended_at=self._t_end)
 
-    def _verdict(self, truth):
-        """Return (success, failure reason, message) of a released vial from the truth."""
+    def _verdict(self, held, settled):
+        """Return (success, failure reason, message) of a released vial.
+
+        ``held``: the truth at the release (the vial in the fingers; None when it could not be
+        read); ``settled``: the truth after the retreat.
+        """
+        after_ok, after_failure, after = self._settled_verdict(settled)
+        if held is None:
+            return after_ok, after_failure, f'{after} (no truth at the release)'
+        state, slot = held.vial_state, held.vial_slot
+        if state == VIAL_IN_SLOT and self.target_slot >= 0 and slot == self.target_slot:
+            if after_ok:
+                return True, FAILURE_NONE, f'fully inside the targeted slot {slot} at the release'
+            return False, after_failure, (f'inside the targeted slot {slot} at the release, '
+                                          f'but {after}')
+        if state == VIAL_IN_SLOT:
+            return False, FAILURE_WRONG_SLOT, (f'inside slot {slot} at the release, not the '
+                                               f'targeted slot {self.target_slot}; {after}')
+        if state == VIAL_PARTIAL:
+            before = 'jammed part way into a slot at the release'
+        elif state in (VIAL_IN_GRASP, VIAL_ON_RACK):
+            before = 'on the rim (not inside a slot) at the release'
+        else:
+            return False, FAILURE_ERROR, f'at the release the truth says {state}; {after}'
+        if after_ok:
+            after = (f'{after} after it was let go (slid in: no success, the paper counts a '
+                     'vial fully inside before the release)')
+        return False, FAILURE_RIM, f'{before}; {after}'
+
+    def _settled_verdict(self, truth):
+        """Return (success, failure reason, message) from the truth after the retreat."""
         state = truth.vial_state
         if state == VIAL_IN_SLOT:
             if self.target_slot >= 0 and truth.vial_slot == self.target_slot:

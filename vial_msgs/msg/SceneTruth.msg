@@ -13,7 +13,7 @@ bool[] slot_occupied                    # occupancy, same order as slot_centres
 
 uint8 VIAL_AT_PICKUP = 0                # resting in the pick-up rack
 uint8 VIAL_IN_GRASP = 1                 # held between the fingers
-uint8 VIAL_IN_SLOT = 2                  # fully inside a slot of the target rack
+uint8 VIAL_IN_SLOT = 2                  # fully inside a slot: seated, or held upright 5+ mm deep
 uint8 VIAL_PARTIAL = 3                  # partly inside a slot (jammed)
 uint8 VIAL_ON_RACK = 4                  # resting on the rack's top (rim)
 uint8 VIAL_FALLEN = 5                   # anywhere else (bench, tipped over)
