@@ -41,6 +41,9 @@ setup(
             'orchestrator = vial_insertion.orchestrator:main',
             'vial_system = vial_insertion.system:main',
             'vial_trials = vial_insertion.trials:main',
+            'vial_recorder = vial_insertion.recorder:main',
+            'vial_campaign = vial_insertion.campaign:main',
+            'vial_evaluate = vial_insertion.evaluate:main',
         ],
     },
 )

@@ -1,0 +1,229 @@
+"""Campaign bags: the TrialResults of a rosbag2 bag as plain dicts, without rclpy.
+
+Campaigns are recorded into rosbag2 bags (MCAP storage) with the ``rosbags`` library; this
+module reads the ``/insertion/trial_result`` topic of such a bag back (``read_trial_results``)
+and writes one from known results (``write_trial_results``, for tests and fixtures). The
+vial_msgs types come from the installed ``share/vial_msgs/msg/*.msg`` (or the source tree when
+the package is not installed) and are registered into a Jazzy typestore (``vial_typestore``).
+
+Every problem with a bag (missing, not a bag, corrupt or truncated, no trial topic, a topic of
+another type) raises ``BagError`` with a message meant for a person.
+"""
+
+import functools
+import math
+import pathlib
+
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.typesys import get_types_from_msg, get_typestore, Stores
+
+TRIAL_RESULT_TOPIC = '/insertion/trial_result'
+TRIAL_RESULT_TYPE = 'vial_msgs/msg/TrialResult'
+
+# Keys of the dicts read_trial_results returns (and write_trial_results takes).
+RESULT_KEYS = ('modality', 'success', 'first_time_success', 'attempts', 'runtime',
+               'peak_contact_force', 'failure_reason', 'message', 'target_slot',
+               'inserted_slot', 'judged_from_truth', 'seed', 'stamp', 'bag')
+
+_SOURCE_MSG_DIR = pathlib.Path(__file__).resolve().parents[2] / 'vial_msgs' / 'msg'
+
+
+class BagError(Exception):
+    """A bag that cannot be read as a campaign bag; the message says why."""
+
+
+def _msg_dir():
+    """Return the folder of vial_msgs' .msg files: installed share dir, else the source tree."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        share = pathlib.Path(get_package_share_directory('vial_msgs')) / 'msg'
+        if any(share.glob('*.msg')):
+            return share
+    except (ImportError, LookupError, ValueError, OSError):
+        pass
+    return _SOURCE_MSG_DIR
+
+
+@functools.lru_cache(maxsize=None)
+def vial_typestore():
+    """Return a ROS 2 Jazzy rosbags Typestore with every vial_msgs/msg type registered.
+
+    The result is cached and shared: do not register further types into it.
+    """
+    folder = _msg_dir()
+    paths = sorted(folder.glob('*.msg'))
+    if not paths:
+        raise BagError(f'no vial_msgs message definitions found in {folder}')
+    types = {}
+    for path in paths:
+        types.update(get_types_from_msg(path.read_text(), f'vial_msgs/msg/{path.stem}'))
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    typestore.register(types)   # all at once: they may refer to each other
+    return typestore
+
+
+def _bag_dir(path):
+    """Return the bag directory for a path (a bag directory or a storage file inside one)."""
+    path = pathlib.Path(path)
+    if not path.exists():
+        raise BagError(f'{path}: no such file or directory')
+    if path.is_file():
+        if path.suffix not in ('.mcap', '.db3'):
+            raise BagError(f'{path}: not a rosbag2 bag (give the bag directory or its .mcap)')
+        path = path.parent
+    if not (path / 'metadata.yaml').is_file():
+        storage = sorted(p.name for p in path.glob('*.mcap')) + sorted(
+            p.name for p in path.glob('*.db3'))
+        if storage:
+            raise BagError(
+                f'{path}: not a readable rosbag2 bag: it has no metadata.yaml next to '
+                f'{", ".join(storage)} (was the recording killed before its writer was '
+                'closed?)')
+        raise BagError(f'{path}: not a rosbag2 bag (no metadata.yaml)')
+    return path
+
+
+def _reason(err):
+    """Return an exception's message on one line (rosbags' YAML errors span several)."""
+    return ' '.join(str(err).split()) or type(err).__name__
+
+
+def _stamp(header):
+    """Return a std_msgs/Header stamp as float seconds."""
+    return header.stamp.sec + header.stamp.nanosec * 1e-9
+
+
+def _as_dict(msg, bag):
+    """Return the plain dict of one deserialized TrialResult."""
+    return {
+        'modality': msg.modality,
+        'success': bool(msg.success),
+        'first_time_success': bool(msg.first_time_success),
+        'attempts': int(msg.attempts),
+        'runtime': float(msg.runtime),
+        'peak_contact_force': float(msg.peak_contact_force),
+        'failure_reason': msg.failure_reason,
+        'message': msg.message,
+        'target_slot': int(msg.target_slot),
+        'inserted_slot': int(msg.inserted_slot),
+        'judged_from_truth': bool(msg.judged_from_truth),
+        'seed': int(msg.seed),
+        'stamp': _stamp(msg.header),
+        'bag': bag,
+    }
+
+
+def read_trial_results(path):
+    """Return the TrialResults of a bag as a list of plain dicts, in recorded order.
+
+    ``path`` is a rosbag2 bag directory, or a storage file (``.mcap``) inside one. Each dict
+    has the keys of ``RESULT_KEYS``: the TrialResult fields (``stamp`` is header.stamp in float
+    seconds; the target/release points are left out) and ``bag``, the bag directory as a str.
+    A bag whose trial topic holds no message gives an empty list. Raises BagError when the
+    path is missing, is not a (readable) rosbag2 bag, has no ``/insertion/trial_result``
+    topic, or that topic has another type or cannot be deserialized.
+    """
+    folder = _bag_dir(path)
+    bag = str(folder)
+    typestore = vial_typestore()
+    try:
+        reader = Reader(folder)
+        reader.open()
+    except Exception as err:   # rosbags raises ReaderError, FileNotFoundError, TypeError, ...
+        raise BagError(f'{bag}: not a readable rosbag2 bag: {_reason(err)}') from err
+    try:
+        connections = [c for c in reader.connections if c.topic == TRIAL_RESULT_TOPIC]
+        if not connections:
+            topics = ', '.join(sorted({c.topic for c in reader.connections})) or '(none)'
+            raise BagError(f'{bag}: not a campaign bag: it has no {TRIAL_RESULT_TOPIC} topic; '
+                           f'topics: {topics}')
+        foreign = sorted({c.msgtype for c in connections if c.msgtype != TRIAL_RESULT_TYPE})
+        if foreign:
+            raise BagError(f'{bag}: {TRIAL_RESULT_TOPIC} has type {", ".join(foreign)}, '
+                           f'expected {TRIAL_RESULT_TYPE}')
+        expected_hash = typestore.hash_rihs01(TRIAL_RESULT_TYPE)
+        results = []
+        try:
+            for connection, _, raw in reader.messages(connections=connections):
+                try:
+                    msg = typestore.deserialize_cdr(raw, TRIAL_RESULT_TYPE)
+                except Exception as err:
+                    hint = ''
+                    if connection.digest and connection.digest != expected_hash:
+                        hint = (f' (the bag was recorded with another TrialResult definition: '
+                                f'{connection.digest}, installed {expected_hash})')
+                    raise BagError(f'{bag}: trial result {len(results) + 1} could not be '
+                                   f'deserialized: {_reason(err)}{hint}') from err
+                results.append(_as_dict(msg, bag))
+        except BagError:
+            raise
+        except Exception as err:   # a corrupt chunk, a truncated record, ...
+            raise BagError(f'{bag}: corrupt bag, reading stopped after {len(results)} trial '
+                           f'results: {_reason(err)}') from err
+        return results
+    finally:
+        try:
+            reader.close()
+        except Exception:
+            pass
+
+
+def _time(typestore, seconds):
+    """Return a builtin_interfaces/Time for float seconds."""
+    time_type = typestore.types['builtin_interfaces/msg/Time']
+    nanoseconds = int(round(seconds * 1e9))
+    return time_type(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def trial_result_message(result, typestore=None, stamp=0.0):
+    """Return a rosbags vial_msgs/msg/TrialResult built from a result dict.
+
+    Missing keys take defaults (a failed trial of 1 attempt, slots -1); ``stamp`` is used when
+    the dict has no ``stamp``.
+    """
+    typestore = typestore or vial_typestore()
+    types = typestore.types
+    header = types['std_msgs/msg/Header'](
+        stamp=_time(typestore, float(result.get('stamp', stamp))), frame_id='base_link')
+    point = types['geometry_msgs/msg/Point']
+    return types[TRIAL_RESULT_TYPE](
+        header=header,
+        modality=str(result.get('modality', '')),
+        success=bool(result.get('success', False)),
+        first_time_success=bool(result.get('first_time_success', False)),
+        attempts=int(result.get('attempts', 1)),
+        runtime=float(result.get('runtime', 0.0)),
+        peak_contact_force=float(result.get('peak_contact_force', 0.0)),
+        failure_reason=str(result.get('failure_reason', '')),
+        message=str(result.get('message', '')),
+        target=point(x=0.0, y=0.0, z=0.0),
+        release_position=point(x=0.0, y=0.0, z=0.0),
+        target_slot=int(result.get('target_slot', -1)),
+        inserted_slot=int(result.get('inserted_slot', -1)),
+        judged_from_truth=bool(result.get('judged_from_truth', True)),
+        seed=int(result.get('seed', 0)),
+    )
+
+
+def write_trial_results(path, results, typestore=None):
+    """Write a new MCAP rosbag2 bag at ``path`` with the results on the trial topic.
+
+    ``results`` are dicts like those read_trial_results returns (missing keys take the
+    defaults of ``trial_result_message``; a result without ``stamp`` is stamped at its index
+    in seconds). Bag timestamps are the stamps, made strictly increasing so that reading gives
+    the results back in this order. ``path`` must not exist yet. Returns the path.
+    """
+    typestore = typestore or vial_typestore()
+    path = pathlib.Path(path)
+    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    with writer:
+        connection = writer.add_connection(TRIAL_RESULT_TOPIC, TRIAL_RESULT_TYPE,
+                                           typestore=typestore)
+        last = -1
+        for index, result in enumerate(results):
+            msg = trial_result_message(result, typestore, stamp=float(index))
+            stamp = float(result.get('stamp', index))
+            nanoseconds = int(round(stamp * 1e9)) if math.isfinite(stamp) else 0
+            last = max(nanoseconds, last + 1)
+            writer.write(connection, last, typestore.serialize_cdr(msg, TRIAL_RESULT_TYPE))
+    return path
