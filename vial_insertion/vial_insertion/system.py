@@ -30,8 +30,10 @@ own (so that a caller's rclpy use is not disturbed), which only exists during ``
 running system holds no participant of vial_system's in the graph. A service is served when the
 graph holds a server for it; an action when the graph holds its three services.
 
-Not covered: a vial_system killed by SIGKILL cannot stop its nodes; they are left running in
-their process groups (``kill -- -<pid>`` of each pid printed at start ends them).
+A vial_system (or campaign) killed by SIGKILL cannot stop its nodes itself: each node is
+started with a parent-death signal (SIGINT, Linux ``PR_SET_PDEATHSIG``), so it shuts down as on
+a Ctrl-C when the process that started it dies. A node that ignores it is left running in its
+process group (``kill -- -<pid>`` of each pid printed at start ends it).
 """
 
 import argparse
@@ -114,6 +116,23 @@ def log_tail(path, lines=LOG_TAIL_LINES):
     except OSError:
         return ''
     return '\n'.join(text.rstrip().splitlines()[-lines:])
+
+
+def parent_death_signal(signum=signal.SIGINT):
+    """Return a ``preexec_fn`` that has the child get ``signum`` when its parent dies (Linux).
+
+    For ``subprocess.Popen``: a node (or a recorder) whose runner is killed, even by SIGKILL,
+    then shuts down (closes its bag) instead of being left running. Linux sends it when the
+    THREAD that started the child ends: start children from a thread that lives as long as
+    they should (the main thread, as every tool here does).
+    """
+    import ctypes
+    libc = ctypes.CDLL(None, use_errno=True)
+    pr_set_pdeathsig = 1   # <linux/prctl.h>
+
+    def preexec():
+        libc.prctl(pr_set_pdeathsig, int(signum), 0, 0, 0)
+    return preexec
 
 
 class System:
@@ -246,7 +265,8 @@ class System:
                 self._logs[name] = log
                 self.processes[name] = subprocess.Popen(
                     cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                    start_new_session=True, env=env)
+                    start_new_session=True, env=env,
+                    preexec_fn=parent_death_signal(signal.SIGINT))
                 self._status(f'started {name} (pid {self.processes[name].pid}, '
                              f'log {log.name})')
             self._wait_served(probe, timeout)

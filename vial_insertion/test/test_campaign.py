@@ -1,0 +1,145 @@
+"""vial_campaign: a recorded 2-trial campaign, Ctrl-C and resume, no orphans, bad input.
+
+The campaign runs as its installed executable in a session of its own, like a command in a
+terminal. Its bag is opened with the rosbags reader (what ``vial_evaluate`` uses): every topic
+of the interface contract that a visual trial with rubber fingertips publishes is in it, with
+the message counts a visual trial makes (one result, two detections: the home image and the
+close-up); the topics that trial never publishes are there as connections with no message.
+"""
+
+import json
+import os
+import pathlib
+import signal
+
+from ament_index_python.packages import get_package_prefix
+import pytest
+from rosbags.rosbag2 import Reader
+
+from tool_processes import children, Tool, wait_gone
+from vial_insertion import bagio, campaign, evaluate
+from vial_insertion.recorder import DEFAULT_TOPICS
+
+pytestmark = pytest.mark.ros
+
+VIAL_CAMPAIGN = pathlib.Path(get_package_prefix('vial_insertion'), 'lib', 'vial_insertion',
+                             'vial_campaign')
+TRIAL_WALL = 120.0     # [s] system start plus one visual trial, on a loaded 2-core host
+STOP_TIMEOUT = 60.0    # [s] the system (15 s to SIGKILL) and the recorder (30 s)
+# Published on every visual trial with rubber fingertips; the rest of DEFAULT_TOPICS
+# (tactile, contact events) belong to the other modalities.
+STREAMS = ('/clock', '/joint_states', '/ur5/tcp_pose', '/ur5/wrench',
+           '/camera/color/camera_info', '/sim/truth')
+SILENT = ('/tactile/contact', '/digit_tracker/contact', '/force_monitor/contact')
+
+
+def counts(bag):
+    """{topic: message count} of a bag, from the rosbags reader."""
+    with Reader(bag) as reader:
+        out = {c.topic: 0 for c in reader.connections}
+        for connection, _, _ in reader.messages():
+            out[connection.topic] += 1
+        return out
+
+
+def start(output, *extra):
+    return Tool([VIAL_CAMPAIGN, '--modalities', 'visual', '--trials', '2', '--seed', '1000',
+                 '--output', output, '--no-progress', *extra], 'vial_campaign')
+
+
+def test_campaign_interrupted_and_resumed_records_every_trial_once(tmp_path):
+    out = tmp_path / 'campaign'
+    first = start(out)
+    pids = set()
+    try:
+        first.wait_line('[visual 1/2]', 2 * TRIAL_WALL)
+        pids = children(first.proc.pid)
+        assert len(pids) >= 6, first.output    # five nodes of the rubber cell + the recorder
+        # Ctrl-C in the middle of the second trial.
+        os.kill(first.proc.pid, signal.SIGINT)
+        assert first.wait(STOP_TIMEOUT) == 130, first.output
+        assert 'continue with --resume' in first.output
+        assert wait_gone(pids) == [], first.output
+    finally:
+        first.kill(pids)
+    records = campaign.read_results(out / 'results.jsonl')
+    assert [(r['modality'], r['index']) for r in records] == [('visual', 0)]
+    # The interrupted bag is closed and readable: the first trial's result is in it.
+    bag = out / 'bag'
+    assert [r['seed'] for r in bagio.read_trial_results(bag)] == [1000]
+
+    # Resume: only the second trial runs, into a bag of its own.
+    again = start(out, '--resume')
+    pids = set()
+    try:
+        again.wait_line('1 of 2 trials to run', 30.0)
+        again.wait_line('recording to', TRIAL_WALL)
+        pids = children(again.proc.pid)
+        assert again.wait(2 * TRIAL_WALL) == 0, again.output
+        assert wait_gone(pids) == [], again.output
+    finally:
+        again.kill(pids)
+    records = campaign.read_results(out / 'results.jsonl')
+    assert [(r['modality'], r['index'], r['seed']) for r in records] == \
+        [('visual', 0, 1000), ('visual', 1, 1001)]
+    resumed = out / 'bag_resume1'
+    assert campaign.bag_paths(out) == [bag, resumed]
+    n = counts(resumed)
+    assert set(n) == set(DEFAULT_TOPICS)
+    assert n[bagio.TRIAL_RESULT_TOPIC] == 1
+    assert n['/rack_detector/detection'] == 2
+    for topic in STREAMS:
+        assert n[topic] > 0, topic
+    for topic in SILENT:
+        assert n[topic] == 0, topic
+    # The recorded results are the ones in results.jsonl, and the evaluation counts both.
+    recorded = bagio.read_trial_results(bag) + bagio.read_trial_results(resumed)
+    assert [(r['seed'], r['success'], r['attempts']) for r in recorded] == \
+        [(r['seed'], r['success'], r['attempts']) for r in records]
+    rows = evaluate.table(recorded)
+    assert [(row['modality'], row['trials']) for row in rows] == [('visual', 2)]
+    assert (out / 'evaluation' / 'table.md').is_file()
+    assert (out / 'evaluation' / 'fig4_cumulative_success.png').is_file()
+    assert 'visual' in again.output and 'bag_resume1' in again.output
+
+
+def test_bad_input_is_refused_before_anything_starts(tmp_path, capsys):
+    out = tmp_path / 'c'
+    assert campaign.main(['--output', str(out), '--set', 'target_rack.colour=red']) == 2
+    assert 'target_rack.colour: unknown key' in capsys.readouterr().err
+    assert campaign.main(['--output', str(out), '--set', 'target_rack.rows=-1']) == 2
+    assert 'target_rack.rows' in capsys.readouterr().err
+    assert campaign.main(['--output', str(out), '--modalities', 'visual,sonar']) == 2
+    assert 'sonar' in capsys.readouterr().err
+    assert campaign.main(['--output', str(out), '--resume']) == 2
+    assert 'no campaign to resume' in capsys.readouterr().err
+    assert not out.exists()
+    # A campaign directory is never overwritten; a resume must be the same campaign.
+    out.mkdir()
+    (out / 'campaign.json').write_text(json.dumps(
+        {'modalities': ['visual'], 'trials': 2, 'seed': 1000, 'scenario': 'reference',
+         'overrides': {}, 'record_images': False, 'real_time_factor': 1.0}))
+    (out / 'results.jsonl').write_text('')
+    assert campaign.main(['--output', str(out), '--modalities', 'visual']) == 2
+    assert 'add --resume' in capsys.readouterr().err
+    assert campaign.main(['--output', str(out), '--modalities', 'visual', '--trials', '3',
+                          '--seed', '1000', '--resume']) == 2
+    err = capsys.readouterr().err
+    assert 'started with other trials' in err and '2' in err and '3' in err
+
+
+def test_a_campaign_is_refused_while_another_cell_is_up_on_the_domain(tmp_path, ros_client,
+                                                                      capsys):
+    # A node named as the cell's bridge is enough for vial_system's check to see a cell.
+    import rclpy
+    bridge = rclpy.create_node('ur5_bridge', context=ros_client.context)
+    try:
+        code = campaign.main(['--output', str(tmp_path / 'c'), '--modalities', 'visual',
+                              '--trials', '1', '--no-progress'])
+        err = capsys.readouterr().err
+        assert code == 1, err
+        assert 'another system is already up' in err and 'ur5_bridge' in err
+        # Nothing was recorded: the recorder starts only once the system is up.
+        assert not (tmp_path / 'c' / 'bag').exists()
+    finally:
+        bridge.destroy_node()

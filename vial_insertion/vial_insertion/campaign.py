@@ -1,0 +1,381 @@
+"""vial_campaign: N recorded insertion trials per modality, resumable, evaluated at the end.
+
+    vial_campaign --modalities visual,force,tactile --trials 30 --seed 3000 --output out/ref
+    vial_campaign ... --output out/ref --resume        # after a crash or a Ctrl-C
+
+For each modality, trial ``k`` (0-based) resets the scene with seed ``seed + k`` (/sim/reset:
+the rack moved to a new pose, new occupancy, the vial back at the pick-up; the same scenes for
+every modality, a paired comparison) and runs one ``/insert_vial`` goal. As in ``vial_trials``
+the modalities are grouped by fingertip kind (rubber: visual, force; DIGIT: tactile,
+force_tactile, as in the paper) and the system is brought up once per kind.
+
+The output directory holds:
+
+- ``campaign.json``: what the campaign is (modalities, trials, seed, scenario, overrides...);
+  ``--resume`` refuses to continue a campaign given different ones;
+- ``results.jsonl``: one JSON line per finished trial, appended and flushed at once, so that a
+  crashed campaign resumes after its last finished trial (an interrupted trial is run again);
+- ``bag/``: the rosbag2 bag (MCAP) of every topic of the interface contract (raw images with
+  ``--record-images``), written by ``vial_recorder``; a resumed campaign adds ``bag_resume<N>/``
+  (a bag is never appended to). ``vial_evaluate <dir>/bag*`` reads them all;
+- ``evaluation/``: the table (Markdown, CSV) and the figures of ``vial_evaluate``, made from the
+  bags at the end;
+- ``logs/``: every node's log.
+
+``--set KEY=VALUE`` overrides a scenario value (repeatable); an unknown key or a bad value is
+refused before anything starts. A campaign started while another system of the cell is up on
+the same ROS domain is refused (``vial_system``). Ctrl-C or SIGTERM stops the trial, takes the
+system and the recorder down (the bag closed and readable) and exits 130; run again with
+``--resume``. The recorder gets SIGINT when the runner dies, even by SIGKILL, and closes its bag.
+"""
+
+import argparse
+import collections
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import yaml
+
+from vial_insertion import modalities
+from vial_insertion.system import parent_death_signal, parse_assignment, System, SystemStartError
+from vial_insertion.trials import FINGERTIPS, result_record, TrialClient
+
+CAMPAIGN_FILE = 'campaign.json'
+RESULTS_FILE = 'results.jsonl'
+BAG_NAME = 'bag'
+# Keys of campaign.json that a resumed campaign must share with the one it continues.
+IDENTITY_KEYS = ('modalities', 'trials', 'seed', 'scenario', 'overrides', 'record_images',
+                 'real_time_factor')
+RECORDER_READY_TIMEOUT = 30.0   # [s wall] for vial_recorder to subscribe
+
+
+class CampaignError(RuntimeError):
+    """A campaign that cannot start or go on; the message says why."""
+
+
+def validate_overrides(scenario, overrides):
+    """Refuse an unknown scenario key or a bad value, as the bridge would, before any start."""
+    from ur5_driver_sim.scenario import load_scenario, ScenarioError
+    try:
+        load_scenario(scenario, {k: yaml.safe_load(v) for k, v in overrides.items()})
+    except (ScenarioError, yaml.YAMLError) as e:
+        raise CampaignError(f'--set: {e}') from None
+    except FileNotFoundError as e:
+        raise CampaignError(f'--scenario: {e}') from None
+
+
+def read_results(path):
+    """Return the trial records of a results file (a torn last line, from a kill, is dropped)."""
+    records = []
+    if not path.exists():
+        return records
+    lines = path.read_text().splitlines()
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:
+            if i != len(lines) - 1:
+                raise CampaignError(f'{path}: line {i + 1} is not JSON') from None
+    return records
+
+
+def plan(names, trials):
+    """Return the campaign's trials in run order: (fingertips, modality, k)."""
+    groups = collections.OrderedDict()
+    for name in names:
+        groups.setdefault(FINGERTIPS[name], []).append(name)
+    return [(tips, name, k) for tips, group in groups.items() for name in group
+            for k in range(trials)]
+
+
+def bag_paths(output):
+    """The campaign's bags in the order they were written."""
+    output = pathlib.Path(output)
+    first = output / BAG_NAME
+    resumed = sorted(output.glob(f'{BAG_NAME}_resume*'),
+                     key=lambda p: int(p.name[len(BAG_NAME) + len('_resume'):] or 0))
+    return [p for p in [first] + resumed if p.is_dir()]
+
+
+class Campaign:
+    """One campaign directory: its identity, its finished trials, its bags."""
+
+    def __init__(self, output, identity, resume=False):
+        """Create (or, with ``resume``, reopen) the campaign in ``output``; CampaignError."""
+        self.output = pathlib.Path(output)
+        self.identity = identity
+        meta = self.output / CAMPAIGN_FILE
+        if resume:
+            if not meta.exists():
+                raise CampaignError(f'--resume: {meta} does not exist (no campaign to resume)')
+            old = json.loads(meta.read_text())
+            differ = [k for k in IDENTITY_KEYS if old.get(k) != identity.get(k)]
+            if differ:
+                raise CampaignError(
+                    '--resume: the campaign in {} was started with other {}: {}'.format(
+                        self.output, ', '.join(differ),
+                        '; '.join(f'{k} {old.get(k)!r} (now {identity.get(k)!r})'
+                                  for k in differ)))
+        else:
+            # A directory where a campaign only failed to start (campaign.json and logs,
+            # no result and no bag) may be used again; anything else is never overwritten.
+            found = sorted(p.name for p in self.output.iterdir()) if self.output.exists() \
+                else []
+            if set(found) - {CAMPAIGN_FILE, 'logs'}:
+                raise CampaignError(f'{self.output} is not empty ({", ".join(found)}): choose '
+                                    'a new --output, or add --resume to continue that campaign')
+            self.output.mkdir(parents=True, exist_ok=True)
+            meta.write_text(json.dumps(dict(identity, started=time.strftime(
+                '%Y-%m-%dT%H:%M:%S%z')), indent=2) + '\n')
+        self.results_path = self.output / RESULTS_FILE
+        self.records = read_results(self.results_path)
+
+    def done(self):
+        """The (modality, k) pairs already finished."""
+        return {(r['modality'], r['index']) for r in self.records}
+
+    def next_bag(self):
+        """The path of the bag this run writes (a new one: bags are never appended to)."""
+        existing = bag_paths(self.output)
+        if not existing and not (self.output / BAG_NAME).exists():
+            return self.output / BAG_NAME
+        return self.output / f'{BAG_NAME}_resume{len(existing)}'
+
+    def append(self, record):
+        """Append one finished trial to results.jsonl, flushed to disk at once."""
+        with open(self.results_path, 'a') as f:
+            f.write(json.dumps(record) + '\n')
+            f.flush()
+            os.fsync(f.fileno())
+        self.records.append(record)
+
+
+class RecorderProcess:
+    """``vial_recorder`` as a child process that closes its bag when this process dies."""
+
+    def __init__(self, bag, record_images, log_path):
+        """Start the recorder writing ``bag``."""
+        from ament_index_python.packages import get_package_prefix
+        exe = pathlib.Path(get_package_prefix('vial_insertion')) / 'lib' / 'vial_insertion' / \
+            'vial_recorder'
+        cmd = [str(exe), '--ros-args', '-p', f'output:={bag}',
+               '-p', f'record_images:={"true" if record_images else "false"}']
+        self.log = open(log_path, 'w')
+        self.bag = bag
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log,
+                                     stderr=subprocess.STDOUT, start_new_session=True,
+                                     preexec_fn=parent_death_signal(signal.SIGINT),
+                                     env=dict(os.environ, PYTHONUNBUFFERED='1'))
+
+    def wait_matched(self, client, timeout=RECORDER_READY_TIMEOUT):
+        """Wait until the recorder matched every publisher of the graph; CampaignError if not.
+
+        Asked through ``/vial_recorder/status``: a trial started before would lose its first
+        messages (a detection published while discovery still matches the detector).
+        """
+        from std_srvs.srv import Trigger
+        status = client.node.create_client(Trigger, '/vial_recorder/status')
+        deadline = time.monotonic() + timeout
+        message = 'no answer'
+        try:
+            while True:
+                if self.proc.poll() is not None:
+                    raise CampaignError(f'vial_recorder exited with code '
+                                        f'{self.proc.returncode} (log {self.log.name})')
+                if time.monotonic() > deadline:
+                    raise CampaignError(f'vial_recorder not ready within {timeout:g} s: '
+                                        f'{message} (log {self.log.name})')
+                if status.wait_for_service(timeout_sec=0.5):
+                    future = status.call_async(Trigger.Request())
+                    end = time.monotonic() + 5.0
+                    while not future.done() and time.monotonic() < end:
+                        time.sleep(0.02)
+                    if future.done():
+                        message = future.result().message
+                        if future.result().success:
+                            return
+                time.sleep(0.2)
+        finally:
+            client.node.destroy_client(status)
+
+    def stop(self, timeout=30.0):
+        """SIGINT, wait for the bag to be closed, SIGKILL as the last resort; the exit code."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.log.close()
+        return self.proc.returncode
+
+
+def _progress(total, initial):
+    from tqdm import tqdm
+    return tqdm(total=total, initial=initial, unit='trial', dynamic_ncols=True,
+                file=sys.stderr, smoothing=0.1)
+
+
+def run(identity, output, resume=False, log=print, progress=True):
+    """Run (or resume) the campaign; return the Campaign with every finished record."""
+    campaign = Campaign(output, identity, resume)
+    todo = [t for t in plan(identity['modalities'], identity['trials'])
+            if (t[1], t[2]) not in campaign.done()]
+    total = len(identity['modalities']) * identity['trials']
+    if not todo:
+        log(f'campaign {campaign.output}: all {total} trials are done')
+        return campaign
+    log(f'campaign {campaign.output}: {len(todo)} of {total} trials to run')
+    bar = _progress(total, total - len(todo)) if progress else None
+    logs = campaign.output / 'logs'
+    logs.mkdir(exist_ok=True)
+    bag = campaign.next_bag()
+    recorder = None
+    try:
+        groups = collections.OrderedDict()
+        for tips, name, k in todo:
+            groups.setdefault(tips, []).append((name, k))
+        for tips, trials in groups.items():
+            log(f'bringing the cell up with {tips} fingertips')
+            system = System(fingertips=tips, scenario=identity['scenario'],
+                            seed=identity['seed'], overrides=identity['overrides'],
+                            real_time_factor=identity['real_time_factor'],
+                            log_dir=logs / tips)
+            with system:
+                client = TrialClient()
+                try:
+                    if recorder is None:
+                        # After the system's start: it refuses a domain with another cell up,
+                        # whose topics this campaign must not record.
+                        recorder = RecorderProcess(bag, identity['record_images'],
+                                                   logs / 'vial_recorder.log')
+                        log(f'recording to {bag}')
+                    recorder.wait_matched(client)
+                    client.wait_ready()
+                    for name, k in trials:
+                        seed = identity['seed'] + k
+                        if bar is not None:
+                            bar.set_description(f'{name} {k + 1}/{identity["trials"]}')
+                        client.reset(seed)
+                        started = time.monotonic()
+                        result = client.insert(name)
+                        record = result_record(result.result, seed, time.monotonic() - started)
+                        record.update(index=k, fingertips=tips, bag=bag.name)
+                        campaign.append(record)
+                        if bar is not None:
+                            bar.update(1)
+                            bar.set_postfix_str(_rates(campaign.records))
+                        log(_line(record, identity['trials']))
+                finally:
+                    client.close()
+    finally:
+        if bar is not None:
+            bar.close()
+        if recorder is not None:
+            rc = recorder.stop()
+            log(f'bag {bag} closed (recorder exit {rc})')
+    return campaign
+
+
+def _rates(records):
+    by = collections.OrderedDict()
+    for r in records:
+        by.setdefault(r['modality'], []).append(r['success'])
+    return ' '.join(f'{m} {100 * sum(v) / len(v):.0f}%' for m, v in by.items())
+
+
+def _line(record, trials):
+    outcome = 'SUCCESS' if record['success'] else f"FAILED ({record['failure_reason']})"
+    return (f"[{record['modality']} {record['index'] + 1}/{trials}] seed {record['seed']}: "
+            f"{outcome}, {record['attempts']} attempt(s), {record['runtime']:.1f} s simulated, "
+            f"peak {record['peak_contact_force']:.0f} N, {record['wall_time']:.0f} s wall")
+
+
+def _parser():
+    parser = argparse.ArgumentParser(
+        prog='vial_campaign', description=__doc__.split('\n\n')[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split('\n\n', 1)[1])
+    parser.add_argument('--modalities', default='visual,force,tactile',
+                        help='comma-separated modalities (default: the paper\'s three)')
+    parser.add_argument('--trials', type=int, default=30, help='trials per modality')
+    parser.add_argument('--seed', type=int, default=3000,
+                        help='scene seed of the first trial (trial k uses seed + k)')
+    parser.add_argument('--scenario', default='reference', help='scenario name or YAML path')
+    parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
+                        help='override a scenario value (repeatable)')
+    parser.add_argument('--output', required=True, help='the campaign directory')
+    parser.add_argument('--resume', action='store_true',
+                        help='continue the campaign in --output after its last finished trial')
+    parser.add_argument('--record-images', action='store_true',
+                        help='also record the raw camera, DIGIT and debug images')
+    parser.add_argument('--real-time-factor', type=float, default=1.0,
+                        help='simulated s per wall s (default 1)')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--paper', action='store_true',
+                        help="print the paper's Table I beside the campaign's")
+    return parser
+
+
+def main(argv=None):
+    """Run the CLI: 0 when every trial ran, 1 on a failure, 2 on bad input, 130 on Ctrl-C."""
+    args = _parser().parse_args(argv)
+    names = [m.strip() for m in args.modalities.split(',') if m.strip()]
+    unknown = [m for m in names if m not in modalities.names()]
+    if unknown or not names or len(set(names)) != len(names):
+        print(f'vial_campaign: bad --modalities {args.modalities!r}; known: '
+              f'{modalities.names()}', file=sys.stderr)
+        return 2
+    if args.trials < 1:
+        print('vial_campaign: --trials must be >= 1', file=sys.stderr)
+        return 2
+    try:
+        overrides = dict(parse_assignment(text) for text in args.set)
+        validate_overrides(args.scenario, overrides)
+    except (ValueError, CampaignError) as e:
+        print(f'vial_campaign: {e}', file=sys.stderr)
+        return 2
+    identity = {'modalities': names, 'trials': args.trials, 'seed': args.seed,
+                'scenario': args.scenario, 'overrides': overrides,
+                'record_images': args.record_images, 'real_time_factor': args.real_time_factor}
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGTERM, on_term)
+    out = (lambda line: print(line, flush=True))
+    try:
+        campaign = run(identity, args.output, args.resume, out, progress=not args.no_progress)
+    except CampaignError as e:
+        print(f'vial_campaign: {e}', file=sys.stderr)
+        return 2
+    except (SystemStartError, RuntimeError) as e:
+        print(f'vial_campaign: {e}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f'vial_campaign: interrupted; the system and the recorder were taken down; '
+              f'continue with --resume --output {args.output}', file=sys.stderr)
+        return 130
+    return report(campaign.output, paper=args.paper, out=out)
+
+
+def report(output, paper=False, out=print):
+    """Evaluate the campaign's bags: print the table, write it and the figures; exit code."""
+    from vial_insertion import evaluate
+    bags = [str(p) for p in bag_paths(output)]
+    argv = bags + ['--output-dir', str(pathlib.Path(output) / 'evaluation')]
+    if paper:
+        argv.append('--paper')
+    code = evaluate.main(argv)
+    out(f'bags: {", ".join(bags)}; results: {pathlib.Path(output) / RESULTS_FILE}')
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
