@@ -22,10 +22,13 @@ setup: $(VENV_STAMP) build
 build: $(VENV_STAMP)
 	$(ENV) && colcon build $(COLCON_ARGS)
 
+# A short recorded campaign: 2 trials of each modality, the table, the figures, the bag.
+DEMO_DIR := out/demo/$(shell date +%Y%m%d-%H%M%S)
+
 demo: setup
-	$(ENV) && mkdir -p out/demo && ros2_run() { "install/$$1/lib/$$1/$$2" "$${@:3}"; } && \
-	  ros2_run vial_insertion vial_trials --trials 1 --seed 1000 \
-	    --output out/demo/trials.jsonl --log-dir out/demo/logs
+	$(ENV) && ros2_run() { "install/$$1/lib/$$1/$$2" "$${@:3}"; } && \
+	  ros2_run vial_insertion vial_campaign --modalities visual,force,tactile,force_tactile \
+	    --trials 2 --seed 1000 --output $(DEMO_DIR) --paper
 
 test: setup
 	$(ENV) && pytest
