@@ -1,4 +1,4 @@
-"""vial_campaign: a recorded 2-trial campaign, Ctrl-C and resume, no orphans, bad input.
+"""vial_campaign: a recorded 2-trial campaign, kill, Ctrl-C and resume, no orphans, bad input.
 
 The campaign runs as its installed executable in a session of its own, like a command in a
 terminal. Its bag is opened with the rosbags reader (what ``vial_evaluate`` uses): every topic
@@ -47,28 +47,76 @@ def start(output, *extra):
                  '--output', output, '--no-progress', *extra], 'vial_campaign')
 
 
-def test_campaign_interrupted_and_resumed_records_every_trial_once(tmp_path):
+def test_a_two_trial_campaign_records_every_topic_into_one_bag(tmp_path):
     out = tmp_path / 'campaign'
+    tool = start(out)
+    pids = set()
+    try:
+        tool.wait_line('recording to', TRIAL_WALL)
+        pids = children(tool.proc.pid)
+        assert tool.wait(3 * TRIAL_WALL) == 0, tool.output
+        assert wait_gone(pids) == [], tool.output
+    finally:
+        tool.kill(pids)
+    bag = out / 'bag'
+    assert campaign.bag_paths(out) == [bag]
+    n = counts(bag)
+    assert set(n) == set(DEFAULT_TOPICS)
+    assert n[bagio.TRIAL_RESULT_TOPIC] == 2
+    assert n['/rack_detector/detection'] == 4      # home image and close-up, per trial
+    for topic in STREAMS:
+        assert n[topic] > 0, topic
+    for topic in SILENT:
+        assert n[topic] == 0, topic
+    # The bag's results are those of results.jsonl, and the table at the end counts them.
+    recorded = bagio.read_trial_results(bag)
+    records = campaign.read_results(out / 'results.jsonl')
+    assert [(r['seed'], r['success'], r['attempts'], r['failure_reason']) for r in recorded] \
+        == [(r['seed'], r['success'], r['attempts'], r['failure_reason']) for r in records]
+    assert [r['seed'] for r in records] == [1000, 1001]
+    assert '| visual | 2 |' in (out / 'evaluation' / 'table.md').read_text()
+    for name in ('table.csv', 'fig4_cumulative_success.png', 'fig5_attempt_distribution.png'):
+        assert (out / 'evaluation' / name).is_file(), name
+    assert f'bags: {bag}' in tool.output
+
+
+def test_campaign_killed_interrupted_and_resumed_records_every_trial_once(tmp_path):
+    out = tmp_path / 'campaign'
+    # 1. Killed (SIGKILL) in the middle of the second trial: the nodes and the recorder get
+    # their parent-death SIGINT, shut down, and the bag is closed and readable.
     first = start(out)
     pids = set()
     try:
         first.wait_line('[visual 1/2]', 2 * TRIAL_WALL)
         pids = children(first.proc.pid)
         assert len(pids) >= 6, first.output    # five nodes of the rubber cell + the recorder
-        # Ctrl-C in the middle of the second trial.
-        os.kill(first.proc.pid, signal.SIGINT)
-        assert first.wait(STOP_TIMEOUT) == 130, first.output
-        assert 'continue with --resume' in first.output
-        assert wait_gone(pids) == [], first.output
+        os.kill(first.proc.pid, signal.SIGKILL)
+        first.wait(10.0)
+        assert wait_gone(pids, STOP_TIMEOUT) == [], first.output
     finally:
         first.kill(pids)
     records = campaign.read_results(out / 'results.jsonl')
     assert [(r['modality'], r['index']) for r in records] == [('visual', 0)]
-    # The interrupted bag is closed and readable: the first trial's result is in it.
     bag = out / 'bag'
     assert [r['seed'] for r in bagio.read_trial_results(bag)] == [1000]
 
-    # Resume: only the second trial runs, into a bag of its own.
+    # 2. Resumed, then Ctrl-C while its trial runs: exit 130, nothing left behind.
+    second = start(out, '--resume')
+    pids = set()
+    try:
+        second.wait_line('1 of 2 trials to run', 30.0)
+        second.wait_line('recording to', TRIAL_WALL)
+        pids = children(second.proc.pid)
+        os.kill(second.proc.pid, signal.SIGINT)
+        assert second.wait(STOP_TIMEOUT) == 130, second.output
+        assert 'continue with --resume' in second.output
+        assert wait_gone(pids) == [], second.output
+    finally:
+        second.kill(pids)
+    assert len(campaign.read_results(out / 'results.jsonl')) == 1
+    assert bagio.read_trial_results(out / 'bag_resume1') == []
+
+    # 3. Resumed again: only the second trial runs, into a bag of its own.
     again = start(out, '--resume')
     pids = set()
     try:
@@ -82,16 +130,9 @@ def test_campaign_interrupted_and_resumed_records_every_trial_once(tmp_path):
     records = campaign.read_results(out / 'results.jsonl')
     assert [(r['modality'], r['index'], r['seed']) for r in records] == \
         [('visual', 0, 1000), ('visual', 1, 1001)]
-    resumed = out / 'bag_resume1'
-    assert campaign.bag_paths(out) == [bag, resumed]
-    n = counts(resumed)
-    assert set(n) == set(DEFAULT_TOPICS)
-    assert n[bagio.TRIAL_RESULT_TOPIC] == 1
-    assert n['/rack_detector/detection'] == 2
-    for topic in STREAMS:
-        assert n[topic] > 0, topic
-    for topic in SILENT:
-        assert n[topic] == 0, topic
+    resumed = out / 'bag_resume2'
+    assert campaign.bag_paths(out) == [bag, out / 'bag_resume1', resumed]
+    assert counts(resumed)[bagio.TRIAL_RESULT_TOPIC] == 1
     # The recorded results are the ones in results.jsonl, and the evaluation counts both.
     recorded = bagio.read_trial_results(bag) + bagio.read_trial_results(resumed)
     assert [(r['seed'], r['success'], r['attempts']) for r in recorded] == \
@@ -100,7 +141,7 @@ def test_campaign_interrupted_and_resumed_records_every_trial_once(tmp_path):
     assert [(row['modality'], row['trials']) for row in rows] == [('visual', 2)]
     assert (out / 'evaluation' / 'table.md').is_file()
     assert (out / 'evaluation' / 'fig4_cumulative_success.png').is_file()
-    assert 'visual' in again.output and 'bag_resume1' in again.output
+    assert 'visual' in again.output and 'bag_resume2' in again.output
 
 
 def test_bad_input_is_refused_before_anything_starts(tmp_path, capsys):

@@ -279,3 +279,13 @@ def test_one_bad_bag_among_good_ones_is_an_error(bag_a, tmp_path, capsys):
                             str(tmp_path / 'out')])
     assert status == 2
     assert 'missing: no such file' in capsys.readouterr().err
+
+
+def test_an_empty_campaign_bag_among_others_is_skipped(bag_a, tmp_path, capsys):
+    # A campaign run interrupted in its first trial leaves a readable bag without a result.
+    empty = bagio.write_trial_results(tmp_path / 'bag_resume1', [])
+    status = evaluate.main([bag_a, str(empty), '--output-dir', str(tmp_path / 'out')])
+    printed = capsys.readouterr().out
+    assert status == 0
+    assert 'bag_resume1: no trial result (skipped)' in printed
+    assert '10 trials from 2 bag(s)' in printed

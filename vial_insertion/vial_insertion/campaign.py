@@ -319,6 +319,9 @@ def _parser():
     parser.add_argument('--real-time-factor', type=float, default=1.0,
                         help='simulated s per wall s (default 1)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--runs-of', type=int, default=10,
+                        help='the evaluation at the end splits each modality\'s trials into '
+                             'runs of this many for Table I\'s mean and std (default 10)')
     parser.add_argument('--paper', action='store_true',
                         help="print the paper's Table I beside the campaign's")
     return parser
@@ -333,8 +336,8 @@ def main(argv=None):
         print(f'vial_campaign: bad --modalities {args.modalities!r}; known: '
               f'{modalities.names()}', file=sys.stderr)
         return 2
-    if args.trials < 1:
-        print('vial_campaign: --trials must be >= 1', file=sys.stderr)
+    if args.trials < 1 or args.runs_of < 1:
+        print('vial_campaign: --trials and --runs-of must be >= 1', file=sys.stderr)
         return 2
     try:
         overrides = dict(parse_assignment(text) for text in args.set)
@@ -362,14 +365,15 @@ def main(argv=None):
         print(f'vial_campaign: interrupted; the system and the recorder were taken down; '
               f'continue with --resume --output {args.output}', file=sys.stderr)
         return 130
-    return report(campaign.output, paper=args.paper, out=out)
+    return report(campaign.output, args.runs_of, paper=args.paper, out=out)
 
 
-def report(output, paper=False, out=print):
+def report(output, runs_of, paper=False, out=print):
     """Evaluate the campaign's bags: print the table, write it and the figures; exit code."""
     from vial_insertion import evaluate
     bags = [str(p) for p in bag_paths(output)]
-    argv = bags + ['--output-dir', str(pathlib.Path(output) / 'evaluation')]
+    argv = bags + ['--output-dir', str(pathlib.Path(output) / 'evaluation'),
+                   '--runs-of', str(runs_of)]
     if paper:
         argv.append('--paper')
     code = evaluate.main(argv)

@@ -32,8 +32,9 @@ of attempts: for k = 1..max, the share of a modality's trials that succeeded wit
 attempts) and fig5_attempt_distribution.png (successful placements by attempt number: the
 share of a modality's trials that succeeded at exactly attempt k, grouped bars; per modality
 the bars add up to its success rate). ``--paper`` adds the rows of Table I of the paper to the
-printed and Markdown tables. A bag that cannot be read, or holds no trial result, is an error:
-``vial_evaluate: <why>`` on stderr and exit status 2.
+printed and Markdown tables. A bag that cannot be read, or bags that hold no trial result at
+all, are an error: ``vial_evaluate: <why>`` on stderr and exit status 2 (one empty campaign bag
+among others, from a run interrupted in its first trial, is skipped with a note).
 """
 
 import argparse
@@ -372,16 +373,23 @@ def parse_args(argv=None):
 def evaluate(bags, runs_of=None, output_dir='evaluation', paper=False, out=None):
     """Read the bags, print the table to ``out`` and write the outputs; return the rows.
 
-    Raises bagio.BagError for a bag that cannot be read or holds no trial result.
+    Raises bagio.BagError for a bag that cannot be read, or when no bag holds a trial result
+    (a campaign bag without one, e.g. of a run interrupted in its first trial, is skipped with
+    a note).
     """
     out = out or sys.stdout
     results = []
+    empty = []
     for bag in bags:
         trials = bagio.read_trial_results(bag)
         if not trials:
-            raise bagio.BagError(f'{bag}: no trial results: {bagio.TRIAL_RESULT_TOPIC} '
-                                 'holds no message')
+            empty.append(str(bag))
         results.extend(trials)
+    if not results:
+        raise bagio.BagError(f'{", ".join(empty)}: no trial results: '
+                             f'{bagio.TRIAL_RESULT_TOPIC} holds no message')
+    for bag in empty:
+        out.write(f'{bag}: no trial result (skipped)\n')
     rows = table(results, runs_of)
     shown = rows + (paper_rows() if paper else [])
     folder = pathlib.Path(output_dir)
