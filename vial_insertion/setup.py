@@ -44,6 +44,7 @@ setup(
             'vial_recorder = vial_insertion.recorder:main',
             'vial_campaign = vial_insertion.campaign:main',
             'vial_evaluate = vial_insertion.evaluate:main',
+            'vial_calibrate_tactile = vial_insertion.tactile_calibration:main',
         ],
     },
 )
