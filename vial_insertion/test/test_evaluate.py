@@ -289,3 +289,53 @@ def test_an_empty_campaign_bag_among_others_is_skipped(bag_a, tmp_path, capsys):
     assert status == 0
     assert 'bag_resume1: no trial result (skipped)' in printed
     assert '10 trials from 2 bag(s)' in printed
+
+
+KILLED_WRITER = '''
+import os, sys
+from rosbags.rosbag2 import StoragePlugin, Writer
+from vial_insertion import bagio
+typestore = bagio.vial_typestore()
+writer = Writer(sys.argv[1], version=9, storage_plugin=StoragePlugin.MCAP)
+writer.open()
+results = writer.add_connection(bagio.TRIAL_RESULT_TOPIC, bagio.TRIAL_RESULT_TYPE,
+                                typestore=typestore)
+chatter = writer.add_connection('/chatter', 'std_msgs/msg/String', typestore=typestore)
+string = typestore.types['std_msgs/msg/String']
+for i in range(3):
+    for k in range(100):
+        writer.write(chatter, 1000 * i + k, typestore.serialize_cdr(
+            string(data='x' * 50), 'std_msgs/msg/String'))
+    writer.write(results, 1000 * i + 500, typestore.serialize_cdr(bagio.trial_result_message(
+        {'modality': 'force', 'success': i != 1, 'attempts': i + 1, 'seed': 7 + i},
+        typestore), bagio.TRIAL_RESULT_TYPE))
+    bagio.checkpoint(writer)                 # what the recorder does after each trial
+for k in range(100):                         # the fourth trial, killed half way
+    writer.write(chatter, 5000 + k, typestore.serialize_cdr(string(data='y'),
+                                                            'std_msgs/msg/String'))
+os._exit(0)                                  # as SIGKILL: no close, nothing flushed
+'''
+
+
+def test_a_killed_recorders_bag_is_recovered_up_to_its_last_trial(tmp_path, capsys):
+    import subprocess
+    import sys
+    bag = tmp_path / 'bag'
+    import os
+    source = os.path.dirname(os.path.dirname(os.path.abspath(bagio.__file__)))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([source, os.environ.get('PYTHONPATH', '')]))
+    subprocess.run([sys.executable, '-c', KILLED_WRITER, str(bag)], check=True, timeout=60,
+                   env=env)
+    assert not (bag / 'metadata.yaml').exists()
+    with pytest.raises(bagio.BagError, match='no metadata.yaml'):
+        bagio.read_trial_results(bag)
+    status = evaluate.main([str(bag), '--recover', '--output-dir', str(tmp_path / 'out')])
+    printed = capsys.readouterr().out
+    assert status == 0, printed
+    # The three trials checkpointed are back, with the messages before them; the fourth
+    # trial's unflushed messages are not.
+    assert 'rebuilt' in printed and '300' in printed and '3 trial results' in printed
+    recovered = bagio.read_trial_results(tmp_path / 'bag_recovered')
+    assert [(r['seed'], r['success'], r['attempts']) for r in recovered] == \
+        [(7, True, 1), (8, False, 2), (9, True, 3)]
+    assert '3 trials from 1 bag(s)' in printed

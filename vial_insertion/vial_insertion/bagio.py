@@ -8,11 +8,19 @@ the package is not installed) and are registered into a Jazzy typestore (``vial_
 
 Every problem with a bag (missing, not a bag, corrupt or truncated, no trial topic, a topic of
 another type) raises ``BagError`` with a message meant for a person.
+
+A bag whose recorder was killed before it closed (SIGKILL, a crash, the power) has neither an
+MCAP summary nor ``metadata.yaml``. ``checkpoint`` (the recorder calls it after every trial
+result) writes rosbags' pending chunk to disk, so that such a bag holds everything up to the
+last checkpoint; ``recover_bag`` rebuilds a readable bag from it.
 """
 
 import functools
 import math
+import os
 import pathlib
+import struct
+import tempfile
 
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores
@@ -227,3 +235,88 @@ def write_trial_results(path, results, typestore=None):
             last = max(nanoseconds, last + 1)
             writer.write(connection, last, typestore.serialize_cdr(msg, TRIAL_RESULT_TYPE))
     return path
+
+
+# MCAP (https://mcap.dev/spec): the 8-byte magic, then records of opcode (1 byte), length
+# (uint64 little-endian) and content; a Footer record (opcode 0x02, 20 bytes) and the magic
+# end the file.
+MCAP_MAGIC = b'\x89MCAP0\r\n'
+MCAP_FOOTER = 0x02
+
+
+def checkpoint(writer):
+    """Write a rosbags MCAP writer's pending chunk to disk and flush it; True if it could.
+
+    rosbags (0.11) keeps the chunk being filled, up to 1 MiB and with the schemas and
+    channels, in memory until it is full or the bag closes: a recorder killed before then
+    leaves an empty file. This closes that chunk early (the writer's own ``close_chunk``) and
+    fsyncs the file. It uses the writer's storage internals, so it checks they are there and
+    otherwise does nothing (False): the pinned rosbags has them.
+    """
+    storage = getattr(writer, 'storage', None)
+    chunk = getattr(storage, 'chunk', None)
+    bio = getattr(storage, 'bio', None)
+    if chunk is None or bio is None or not hasattr(storage, 'close_chunk'):
+        return False
+    if chunk.bio.tell():
+        storage.close_chunk()
+    bio.flush()
+    os.fsync(bio.fileno())
+    return True
+
+
+def _complete_records(data):
+    """Return the length of ``data`` up to the end of its last complete MCAP record."""
+    if not data.startswith(MCAP_MAGIC):
+        raise BagError('not an MCAP file (no MCAP magic at its start)')
+    pos = end = len(MCAP_MAGIC)
+    while pos + 9 <= len(data):
+        (length,) = struct.unpack_from('<Q', data, pos + 1)
+        if pos + 9 + length > len(data):
+            break
+        pos += 9 + length
+        end = pos
+    return end
+
+
+def recover_bag(path, output):
+    """Rebuild a readable bag at ``output`` from a bag whose writer never closed.
+
+    Keeps every complete record of its .mcap file (what the last ``checkpoint`` wrote), ends
+    it with an MCAP footer, reads it back with rosbags and writes every message, with its
+    connection's definition, into a new bag at ``output``. Returns {topic: message count}.
+    Raises BagError when there is nothing to recover.
+    """
+    folder = pathlib.Path(path)
+    files = sorted(folder.glob('*.mcap')) if folder.is_dir() else [folder]
+    if not files or not files[0].is_file():
+        raise BagError(f'{path}: no .mcap file to recover')
+    data = files[0].read_bytes()
+    try:
+        end = _complete_records(data)
+    except BagError as err:
+        raise BagError(f'{files[0]}: {err}') from None
+    footer = bytes([MCAP_FOOTER]) + struct.pack('<Q', 20) + struct.pack('<QQI', 0, 0, 0)
+    counts = {}
+    with tempfile.TemporaryDirectory() as scratch:
+        repaired = pathlib.Path(scratch) / files[0].name
+        repaired.write_bytes(data[:end] + footer + MCAP_MAGIC)
+        try:
+            with Reader(repaired) as reader, \
+                    Writer(output, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+                out = {}
+                for c in reader.connections:
+                    # Without its summary the file carries no type hash: the definition is
+                    # taken again from our typestore (Jazzy and vial_msgs), else kept as is.
+                    source = {'msgdef': c.msgdef.data, 'rihs01': c.digest} if c.digest else \
+                        {'typestore': vial_typestore()}
+                    out[c.id] = writer.add_connection(c.topic, c.msgtype, **source)
+                    counts[c.topic] = 0
+                for connection, timestamp, raw in reader.messages():
+                    writer.write(out[connection.id], timestamp, raw)
+                    counts[connection.topic] += 1
+        except BagError:
+            raise
+        except Exception as err:
+            raise BagError(f'{path}: nothing readable to recover: {_reason(err)}') from err
+    return counts

@@ -289,6 +289,12 @@ def _pyplot():
     return plt
 
 
+def _integer_ticks():
+    """Return a tick locator on whole attempts."""
+    from matplotlib.ticker import MaxNLocator
+    return MaxNLocator(integer=True)
+
+
 def _by_modality(results):
     """Return [(modality, its trials)] in modality_order."""
     return [(m, [r for r in results if r['modality'] == m]) for m in modality_order(results)]
@@ -308,6 +314,7 @@ def figure_cumulative(results, path):
         ax.set_ylabel('Cumulative probability of success (%)')
         ax.set_title('Cumulative probability of success')
         ax.set_xlim(0.5, max_attempts + 0.5)
+        ax.xaxis.set_major_locator(_integer_ticks())
         ax.set_ylim(0, 105)
         ax.grid(True, alpha=0.3)
         ax.legend(loc='lower right')
@@ -367,7 +374,28 @@ def parse_args(argv=None):
                              '(default: ./evaluation)')
     parser.add_argument('--paper', action='store_true',
                         help='add the rows of Table I of the paper to the tables')
+    parser.add_argument('--recover', action='store_true',
+                        help='a bag whose recorder was killed (no metadata.yaml) is first '
+                             'rebuilt as <bag>_recovered, up to its last finished trial')
     return parser.parse_args(argv)
+
+
+def recover_unclosed(bags, out=None):
+    """Return the bags with each unclosed one (no metadata.yaml) rebuilt beside it."""
+    out = out or sys.stdout
+    result = []
+    for bag in bags:
+        folder = pathlib.Path(bag)
+        if folder.is_dir() and not (folder / 'metadata.yaml').exists():
+            target = folder.with_name(folder.name + '_recovered')
+            if not target.exists():
+                counts = bagio.recover_bag(folder, target)
+                out.write(f'{bag}: unclosed; rebuilt {target} with {sum(counts.values())} '
+                          f'messages ({counts.get(bagio.TRIAL_RESULT_TOPIC, 0)} trial '
+                          'results)\n')
+            bag = str(target)
+        result.append(bag)
+    return result
 
 
 def evaluate(bags, runs_of=None, output_dir='evaluation', paper=False, out=None):
@@ -413,7 +441,8 @@ def main(argv=None):
     except SystemExit as exit_:
         return exit_.code if isinstance(exit_.code, int) else 2
     try:
-        evaluate(args.bags, args.runs_of, args.output_dir, args.paper)
+        bags = recover_unclosed(args.bags) if args.recover else args.bags
+        evaluate(bags, args.runs_of, args.output_dir, args.paper)
     except bagio.BagError as err:
         print(f'vial_evaluate: {err}', file=sys.stderr)
         return 2

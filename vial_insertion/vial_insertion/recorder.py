@@ -21,9 +21,11 @@ Parameters: ``output`` (the bag directory; it must not exist), ``record_images``
 
 Closing: Ctrl-C (SIGINT) and SIGTERM end the spin and the bag is closed (its summary and
 ``metadata.yaml`` written). Started by ``vial_campaign`` with a parent-death signal, the
-recorder also closes its bag when the campaign runner is killed, even by SIGKILL. What rosbags
-cannot do is keep a bag readable when the recorder itself is SIGKILLed: its MCAP writer holds
-the last chunk (up to 1 MiB) in memory and writes the summary and metadata only at close.
+recorder also closes its bag when the campaign runner is killed, even by SIGKILL. A recorder
+itself killed outright leaves no MCAP summary and no ``metadata.yaml`` (rosbags writes them at
+close): after every trial result the pending chunk is written to disk (``bagio.checkpoint``),
+and ``bagio.recover_bag`` (``vial_evaluate --recover``) rebuilds a readable bag holding
+everything up to the last finished trial.
 """
 
 import os
@@ -137,6 +139,10 @@ class Recorder(Node):
                 return
             self._writer.write(connection, time.time_ns(), data)
             self._counts[topic] += 1
+            if topic == bagio.TRIAL_RESULT_TOPIC:
+                # A trial is complete: put it on disk now (bagio.checkpoint), so that even a
+                # recorder killed outright leaves every finished trial recoverable.
+                bagio.checkpoint(self._writer)
 
     def close(self):
         """Close the bag (idempotent): its summary and metadata.yaml are written."""
