@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import rclpy
-from rclpy.action import ActionClient
+from vial_common.action_client import SafeActionClient
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data, QoSDurabilityPolicy, QoSProfile
 from rclpy.qos import QoSReliabilityPolicy
@@ -38,7 +38,7 @@ class CellClient:
             rclpy.init(context=self.context)
         self.node = rclpy.create_node(node_name, context=self.context,
                                       parameter_overrides=[])
-        self._move = ActionClient(self.node, MoveLinear, '/ur5/move_linear')
+        self._move = SafeActionClient(self.node, MoveLinear, '/ur5/move_linear')
         self._stop = self.node.create_client(Trigger, '/ur5/stop')
         self._gripper = self.node.create_client(Gripper, '/ur5/gripper')
         self._reset = self.node.create_client(ResetScene, '/sim/reset')

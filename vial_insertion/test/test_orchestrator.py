@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 import pytest
-from rclpy.action import ActionClient
+from vial_common.action_client import SafeActionClient
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 
 from vial_msgs.action import InsertVial
@@ -41,7 +41,7 @@ class Cell:
         node = ros.node
         self.reset_client = node.create_client(ResetScene, '/sim/reset')
         self.trigger = node.create_client(TriggerInsertion, '/trigger_insertion')
-        self.action = ActionClient(node, InsertVial, '/insert_vial')
+        self.action = SafeActionClient(node, InsertVial, '/insert_vial')
         self._lock = threading.Lock()
         self.results = []
         self.truth = None

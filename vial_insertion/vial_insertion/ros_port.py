@@ -28,7 +28,7 @@ import threading
 import time
 
 import numpy as np
-from rclpy.action import ActionClient
+from vial_common.action_client import SafeActionClient
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 
@@ -128,7 +128,7 @@ class RosCellPort:
         self._feedback = None
         self._cancelled = None
         group = ReentrantCallbackGroup()
-        self._move = ActionClient(node, MoveLinear, MOVE_ACTION, callback_group=group)
+        self._move = SafeActionClient(node, MoveLinear, MOVE_ACTION, callback_group=group)
         self._clients = {}
         for name, srv in (('/ur5/gripper', Gripper), ('/rack_detector/detect', DetectRack),
                           ('/search_planner/plan', PlanSearch),

@@ -24,7 +24,7 @@ import threading
 import time
 
 import rclpy
-from rclpy.action import ActionClient
+from vial_common.action_client import SafeActionClient
 
 from vial_msgs.action import InsertVial
 from vial_msgs.srv import ResetScene
@@ -49,7 +49,7 @@ class TrialClient:
         rclpy.init(context=self.context)
         self.node = rclpy.create_node('vial_trials', context=self.context)
         self._reset = self.node.create_client(ResetScene, '/sim/reset')
-        self._insert = ActionClient(self.node, InsertVial, '/insert_vial')
+        self._insert = SafeActionClient(self.node, InsertVial, '/insert_vial')
         self._executor = QueueAwareExecutor(num_threads=2, context=self.context)
         self._executor.add_node(self.node)
         self._thread = threading.Thread(target=self._executor.spin, daemon=True)
