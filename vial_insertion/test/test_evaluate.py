@@ -334,7 +334,7 @@ def test_a_killed_recorders_bag_is_recovered_up_to_its_last_trial(tmp_path, caps
     assert status == 0, printed
     # The three trials checkpointed are back, with the messages before them; the fourth
     # trial's unflushed messages are not.
-    assert 'rebuilt' in printed and '300' in printed and '3 trial results' in printed
+    assert 'with 303 messages (3 trial results)' in printed
     recovered = bagio.read_trial_results(tmp_path / 'bag_recovered')
     assert [(r['seed'], r['success'], r['attempts']) for r in recovered] == \
         [(7, True, 1), (8, False, 2), (9, True, 3)]
