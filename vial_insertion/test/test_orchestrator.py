@@ -117,8 +117,10 @@ def check_against_truth(result, truth):
     elif result.failure_reason == TrialResult.FAILURE_WRONG_SLOT:
         assert state == SceneTruth.VIAL_IN_SLOT and truth.vial_slot != result.target_slot
     elif result.failure_reason == TrialResult.FAILURE_RIM:
-        assert state in (SceneTruth.VIAL_ON_RACK, SceneTruth.VIAL_PARTIAL,
-                         SceneTruth.VIAL_FALLEN)
+        # Not fully inside at the release (the paper's test); it may have slid in since.
+        slid_in = state == SceneTruth.VIAL_IN_SLOT and 'slid in' in result.message
+        assert slid_in or state in (SceneTruth.VIAL_ON_RACK, SceneTruth.VIAL_PARTIAL,
+                                    SceneTruth.VIAL_FALLEN), (result.message, state)
     else:
         # Not released (search exhausted, an error): the vial is kept in the grasp.
         assert state in HELD, (result.failure_reason, result.message, state)

@@ -146,6 +146,11 @@ class Recorder(Node):
 
     def close(self):
         """Close the bag (idempotent): its summary and metadata.yaml are written."""
+        if threading.current_thread() is threading.main_thread():
+            # A second Ctrl-C (rclpy's handler also raises KeyboardInterrupt after its
+            # shutdown; a parent-death SIGINT may follow one) must not tear the bag's close.
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
         with self._lock:
             if self._writer is None:
                 return
