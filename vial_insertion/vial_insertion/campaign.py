@@ -52,6 +52,11 @@ BAG_NAME = 'bag'
 IDENTITY_KEYS = ('modalities', 'trials', 'seed', 'scenario', 'overrides', 'record_images',
                  'real_time_factor')
 RECORDER_READY_TIMEOUT = 30.0   # [s wall] for vial_recorder to subscribe
+# Published by every system of the cell (rubber or DIGIT fingertips): a trial starts only once
+# the recorder has matched a publisher of each (a trial result it missed would be lost).
+EXPECTED_TOPICS = ('/clock', '/joint_states', '/ur5/tcp_pose', '/ur5/wrench', '/sim/truth',
+                   '/rack_detector/detection', '/force_monitor/contact',
+                   '/insertion/trial_result')
 
 
 class CampaignError(RuntimeError):
@@ -165,8 +170,10 @@ class RecorderProcess:
         from ament_index_python.packages import get_package_prefix
         exe = pathlib.Path(get_package_prefix('vial_insertion')) / 'lib' / 'vial_insertion' / \
             'vial_recorder'
+        expect = '[' + ', '.join(f"'{t}'" for t in EXPECTED_TOPICS) + ']'
         cmd = [str(exe), '--ros-args', '-p', f'output:={bag}',
-               '-p', f'record_images:={"true" if record_images else "false"}']
+               '-p', f'record_images:={"true" if record_images else "false"}',
+               '-p', f'expect:={expect}']
         self.log = open(log_path, 'w')
         self.bag = bag
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log,

@@ -26,6 +26,7 @@ port (``ros_port.RosCellPort``).
 
 import math
 import threading
+import time
 import traceback
 
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
@@ -57,6 +58,9 @@ NODE_PARAMETERS = {
 }
 # How often the start-up report names the services still missing [s wall].
 REPORT_PERIOD = 5.0
+# [s wall] a service the graph serves may not be matched by this node's clients yet (a system
+# just up, a loaded host): how long a goal waits for that before it is refused.
+DISCOVERY_GRACE = 3.0
 
 
 def _stamp(seconds):
@@ -266,7 +270,13 @@ class Orchestrator(Node):
                                  f'{self._config.max_attempts}), got {max_attempts}')
         with self._lock:
             config = self._config
-        missing = self.port.missing(required_services(modality, config))
+        required = required_services(modality, config)
+        missing = self.port.missing(required)
+        deadline = time.monotonic() + DISCOVERY_GRACE
+        while missing and time.monotonic() < deadline and not cancelled():
+            # Served in the graph is not yet matched by our clients: give discovery a moment.
+            time.sleep(0.05)
+            missing = self.port.missing(required)
         if missing:
             return self._refused(modality, f"a {modality} trial needs {', '.join(missing)}, "
                                  'not available: is every node of the graph running?')

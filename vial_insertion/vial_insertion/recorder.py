@@ -17,7 +17,8 @@ graph of a recorded topic is matched (a tool waits for it before the work it rec
 and the message counts so far.
 
 Parameters: ``output`` (the bag directory; it must not exist), ``record_images`` (false),
-``topics`` (names to record instead of the default set; each must be one of ``TOPIC_TYPES``).
+``topics`` (names to record instead of the default set; each must be one of ``TOPIC_TYPES``),
+``expect`` (recorded topics that must have a matched publisher before the status says ready).
 
 Closing: Ctrl-C (SIGINT) and SIGTERM end the spin and the bag is closed (its summary and
 ``metadata.yaml`` written). Started by ``vial_campaign`` with a parent-death signal, the
@@ -82,6 +83,7 @@ class Recorder(Node):
         self.declare_parameter('output', '')
         self.declare_parameter('record_images', False)
         self.declare_parameter('topics', [''])
+        self.declare_parameter('expect', [''])
         output = str(self.get_parameter('output').value)
         if not output:
             raise ValueError('parameter output (the bag directory to write) is not set')
@@ -97,6 +99,10 @@ class Recorder(Node):
             raise ValueError(f'unknown topic(s) {unknown}: the recorder knows {list(TOPIC_TYPES)}')
         self._lock = threading.Lock()
         self._counts = dict.fromkeys(topics, 0)
+        self._expect = [t for t in self.get_parameter('expect').value if t]
+        unknown = sorted(set(self._expect) - set(topics))
+        if unknown:
+            raise ValueError(f'expect names topic(s) not recorded: {unknown}')
         self._subscriptions_by_topic = {}
         self._writer = Writer(output, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
@@ -117,9 +123,13 @@ class Recorder(Node):
         self.get_logger().info(f'recording {len(topics)} topics to {output} (MCAP)')
 
     def unmatched(self):
-        """Topics with a publisher in the graph that this recorder has not matched yet."""
-        return [topic for topic, sub in self._subscriptions_by_topic.items()
-                if sub.get_publisher_count() < self.count_publishers(topic)]
+        """Topics not ready to record: a publisher in the graph not matched yet, or an
+        ``expect`` topic with no matched publisher (the graph as this node knows it may
+        still lack it: discovery takes a moment on a loaded host)."""
+        subs = self._subscriptions_by_topic
+        return [topic for topic, sub in subs.items()
+                if sub.get_publisher_count() < self.count_publishers(topic) or
+                (topic in self._expect and sub.get_publisher_count() == 0)]
 
     def _on_status(self, request, response):
         # success: every publisher in the graph is matched, so nothing published from now on
