@@ -47,17 +47,24 @@ def start(output, *extra):
                  '--output', output, '--no-progress', *extra], 'vial_campaign')
 
 
-def test_a_two_trial_campaign_records_every_topic_into_one_bag(tmp_path):
-    out = tmp_path / 'campaign'
-    tool = start(out)
+def run_to_the_end(tool, timeout, first_line=None):
+    """Wait for a campaign to finish (exit 0) and every process it started to be gone."""
     pids = set()
     try:
+        if first_line:
+            tool.wait_line(first_line, 30.0)
         tool.wait_line('recording to', TRIAL_WALL)
         pids = children(tool.proc.pid)
-        assert tool.wait(3 * TRIAL_WALL) == 0, tool.output
+        assert tool.wait(timeout) == 0, tool.output
         assert wait_gone(pids) == [], tool.output
     finally:
         tool.kill(pids)
+
+
+def test_a_two_trial_campaign_records_every_topic_into_one_bag(tmp_path):
+    out = tmp_path / 'campaign'
+    tool = start(out)
+    run_to_the_end(tool, 3 * TRIAL_WALL)
     bag = out / 'bag'
     assert campaign.bag_paths(out) == [bag]
     n = counts(bag)
@@ -118,15 +125,7 @@ def test_campaign_killed_interrupted_and_resumed_records_every_trial_once(tmp_pa
 
     # 3. Resumed again: only the second trial runs, into a bag of its own.
     again = start(out, '--resume')
-    pids = set()
-    try:
-        again.wait_line('1 of 2 trials to run', 30.0)
-        again.wait_line('recording to', TRIAL_WALL)
-        pids = children(again.proc.pid)
-        assert again.wait(2 * TRIAL_WALL) == 0, again.output
-        assert wait_gone(pids) == [], again.output
-    finally:
-        again.kill(pids)
+    run_to_the_end(again, 2 * TRIAL_WALL, first_line='1 of 2 trials to run')
     records = campaign.read_results(out / 'results.jsonl')
     assert [(r['modality'], r['index'], r['seed']) for r in records] == \
         [('visual', 0, 1000), ('visual', 1, 1001)]

@@ -43,7 +43,7 @@ import yaml
 
 from vial_insertion import modalities
 from vial_insertion.system import parent_death_signal, parse_assignment, System, SystemStartError
-from vial_insertion.trials import FINGERTIPS, result_record, TrialClient
+from vial_insertion.trials import add_trial_arguments, FINGERTIPS, result_record, TrialClient
 
 CAMPAIGN_FILE = 'campaign.json'
 RESULTS_FILE = 'results.jsonl'
@@ -310,12 +310,7 @@ def _parser():
     parser = argparse.ArgumentParser(
         prog='vial_campaign', description=__doc__.split('\n\n')[0],
         formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split('\n\n', 1)[1])
-    parser.add_argument('--modalities', default='visual,force,tactile',
-                        help='comma-separated modalities (default: the paper\'s three)')
-    parser.add_argument('--trials', type=int, default=30, help='trials per modality')
-    parser.add_argument('--seed', type=int, default=3000,
-                        help='scene seed of the first trial (trial k uses seed + k)')
-    parser.add_argument('--scenario', default='reference', help='scenario name or YAML path')
+    add_trial_arguments(parser, 'visual,force,tactile', 30, 3000)
     parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                         help='override a scenario value (repeatable)')
     parser.add_argument('--output', required=True, help='the campaign directory')
@@ -356,9 +351,12 @@ def main(argv=None):
                 'scenario': args.scenario, 'overrides': overrides,
                 'record_images': args.record_images, 'real_time_factor': args.real_time_factor}
 
-    def on_term(signum, frame):
+    def on_signal(signum, frame):
         raise KeyboardInterrupt
-    signal.signal(signal.SIGTERM, on_term)
+    # Both set explicitly: a process started with SIGINT ignored (a background job of a
+    # non-interactive shell, as CI may start it) would otherwise never see a Ctrl-C.
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
     out = (lambda line: print(line, flush=True))
     try:
         campaign = run(identity, args.output, args.resume, out, progress=not args.no_progress)

@@ -19,6 +19,7 @@ import argparse
 import collections
 import json
 import math
+import signal
 import sys
 import threading
 import time
@@ -179,16 +180,22 @@ def run(modality_names, trials, seed, output=None, scenario='reference', log_dir
     return records
 
 
+def add_trial_arguments(parser, modalities, trials, seed):
+    """Add the options vial_trials and vial_campaign share, with their defaults."""
+    parser.add_argument('--modalities', default=modalities,
+                        help=f'comma-separated modalities (default: {modalities})')
+    parser.add_argument('--trials', type=int, default=trials,
+                        help=f'trials per modality (default {trials})')
+    parser.add_argument('--seed', type=int, default=seed,
+                        help='scene seed of the first trial (trial k uses seed + k)')
+    parser.add_argument('--scenario', default='reference', help='scenario name or YAML path')
+
+
 def _parser():
     parser = argparse.ArgumentParser(
         prog='vial_trials', description=__doc__.split('\n\n')[0],
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument('--modalities', default='visual,force,tactile,force_tactile',
-                        help='comma-separated modalities (default: all four)')
-    parser.add_argument('--trials', type=int, default=1, help='trials per modality')
-    parser.add_argument('--seed', type=int, default=1000,
-                        help='scene seed of the first trial (trial k uses seed + k)')
-    parser.add_argument('--scenario', default='reference', help='scenario name or YAML path')
+    add_trial_arguments(parser, 'visual,force,tactile,force_tactile', 1, 1000)
     parser.add_argument('--real-time-factor', type=float, default=1.0,
                         help='simulated s per wall s (default 1: paced, so that the DIGIT '
                         'tracker keeps up while disarmed); 0 = as fast as the host allows')
@@ -212,6 +219,10 @@ def main(argv=None):
     if args.trials < 1:
         print('vial_trials: --trials must be >= 1', file=sys.stderr)
         return 2
+    # Ctrl-C and SIGTERM stop the trials and take the system down, even when this process was
+    # started with SIGINT ignored (a background job of a non-interactive shell).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         overrides = dict(parse_assignment(text) for text in args.set)
         records = run(names, args.trials, args.seed, args.output, args.scenario, args.log_dir,
