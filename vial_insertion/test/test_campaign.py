@@ -11,6 +11,7 @@ import json
 import os
 import pathlib
 import signal
+import time
 
 from ament_index_python.packages import get_package_prefix
 import pytest
@@ -112,8 +113,9 @@ def test_campaign_killed_interrupted_and_resumed_records_every_trial_once(tmp_pa
     pids = set()
     try:
         second.wait_line('1 of 2 trials to run', 30.0)
-        second.wait_line('recording to', TRIAL_WALL)
+        second.wait_line('recorder ready', TRIAL_WALL)
         pids = children(second.proc.pid)
+        time.sleep(2.0)                           # the trial is under way
         os.kill(second.proc.pid, signal.SIGINT)
         assert second.wait(STOP_TIMEOUT) == 130, second.output
         assert 'continue with --resume' in second.output

@@ -182,7 +182,9 @@ class RecorderProcess:
                                      env=dict(os.environ, PYTHONUNBUFFERED='1'))
 
     def wait_matched(self, client, timeout=RECORDER_READY_TIMEOUT):
-        """Wait until the recorder matched every publisher of the graph; CampaignError if not.
+        """Wait until the recorder matched every publisher; return its status message.
+
+        CampaignError when it does not within ``timeout``.
 
         Asked through ``/vial_recorder/status``: a trial started before would lose its first
         messages (a detection published while discovery still matches the detector).
@@ -207,7 +209,7 @@ class RecorderProcess:
                     if future.done():
                         message = future.result().message
                         if future.result().success:
-                            return
+                            return message
                 time.sleep(0.2)
         finally:
             client.node.destroy_client(status)
@@ -265,7 +267,7 @@ def run(identity, output, resume=False, log=print, progress=True):
                         recorder = RecorderProcess(bag, identity['record_images'],
                                                    logs / 'vial_recorder.log')
                         log(f'recording to {bag}')
-                    recorder.wait_matched(client)
+                    log(f'recorder ready: {recorder.wait_matched(client)}')
                     client.wait_ready()
                     for name, k in trials:
                         seed = identity['seed'] + k

@@ -107,6 +107,16 @@ class Recorder(Node):
         self._writer = Writer(output, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
         self.path = output
+        try:
+            self._subscribe(topics)
+        except BaseException:
+            # A Ctrl-C (or an error) while starting: the bag exists, so close it readable.
+            self._writer.close()
+            self._writer = None
+            raise
+        self.get_logger().info(f'recording {len(topics)} topics to {output} (MCAP)')
+
+    def _subscribe(self, topics):
         typestore = bagio.vial_typestore()
         for topic in topics:
             name, cls, reliable = TOPIC_TYPES[topic]
@@ -120,7 +130,6 @@ class Recorder(Node):
                 cls, topic, lambda data, c=connection, t=topic: self._write(c, t, data), qos,
                 raw=True)
         self.create_service(Trigger, '~/status', self._on_status)
-        self.get_logger().info(f'recording {len(topics)} topics to {output} (MCAP)')
 
     def unmatched(self):
         """Topics not ready to record: a publisher in the graph not matched yet, or an
