@@ -39,7 +39,14 @@ def run_node(make_node, name, start_errors, num_threads, close=None, args=None):
             raise SystemExit(2)
         executor = QueueAwareExecutor(num_threads=num_threads)
         executor.add_node(node)
-        executor.spin()
+        try:
+            executor.spin()
+        except Exception:
+            if rclpy.ok():
+                raise
+            # The Ctrl-C shut the context down while the executor was building its wait set:
+            # rclpy 7.1 then raises RCLError ('the given context is not valid') instead of
+            # ExternalShutdownException. It is the same shutdown (seen once in CI).
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
