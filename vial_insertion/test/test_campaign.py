@@ -151,6 +151,8 @@ def test_bad_input_is_refused_before_anything_starts(tmp_path, capsys):
     assert 'target_rack.colour: unknown key' in capsys.readouterr().err
     assert campaign.main(['--output', str(out), '--set', 'target_rack.rows=-1']) == 2
     assert 'target_rack.rows' in capsys.readouterr().err
+    assert campaign.main(['--output', str(out), '--set', 'gripper.fingertips=digit']) == 2
+    assert 'fingertips follow the modality' in capsys.readouterr().err
     assert campaign.main(['--output', str(out), '--modalities', 'visual,sonar']) == 2
     assert 'sonar' in capsys.readouterr().err
     assert campaign.main(['--output', str(out), '--resume']) == 2

@@ -42,7 +42,8 @@ import time
 import yaml
 
 from vial_insertion import modalities
-from vial_insertion.system import parent_death_signal, parse_assignment, System, SystemStartError
+from vial_insertion.system import FINGERTIPS_KEY, parent_death_signal, parse_assignment
+from vial_insertion.system import System, SystemStartError
 from vial_insertion.trials import add_trial_arguments, FINGERTIPS, result_record, TrialClient
 
 CAMPAIGN_FILE = 'campaign.json'
@@ -345,6 +346,11 @@ def main(argv=None):
         return 2
     try:
         overrides = dict(parse_assignment(text) for text in args.set)
+        if FINGERTIPS_KEY in overrides:
+            # Found late, System would refuse it with a ValueError after the output exists.
+            raise CampaignError(f'--set {FINGERTIPS_KEY} is not a campaign option: the '
+                                'fingertips follow the modality (rubber for visual and force, '
+                                'DIGIT for tactile and force_tactile, as in the paper)')
         validate_overrides(args.scenario, overrides)
     except (ValueError, CampaignError) as e:
         print(f'vial_campaign: {e}', file=sys.stderr)
