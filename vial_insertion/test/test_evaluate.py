@@ -4,6 +4,7 @@ The expected numbers are computed by hand in the comments and written as literal
 """
 
 import csv
+import json
 import io
 import math
 import pathlib
@@ -339,3 +340,25 @@ def test_a_killed_recorders_bag_is_recovered_up_to_its_last_trial(tmp_path, caps
     assert [(r['seed'], r['success'], r['attempts']) for r in recovered] == \
         [(7, True, 1), (8, False, 2), (9, True, 3)]
     assert '3 trials from 1 bag(s)' in printed
+
+
+def test_a_campaign_counts_a_trial_recorded_twice_once(tmp_path, capsys):
+    # Killed after the recorder wrote seed 2's result and before results.jsonl listed it:
+    # --resume ran seed 2 again into bag_resume1. The campaign's table counts the listed one.
+    from vial_insertion import campaign
+    out = tmp_path / 'campaign'
+    out.mkdir()
+    first = [trial('visual', True, 1, 10.0, 1.0, seed=1), trial('visual', True, 1, 11.0, 1.0,
+                                                                seed=2)]
+    again = [trial('visual', False, 1, 12.0, 1.0, 'rim', seed=2)]
+    bagio.write_trial_results(out / 'bag', first)
+    bagio.write_trial_results(out / 'bag_resume1', again)
+    listed = [dict(first[0], bag='bag'), dict(again[0], bag='bag_resume1')]
+    (out / campaign.RESULTS_FILE).write_text(''.join(json.dumps(r) + '\n' for r in listed))
+    assert campaign.report(out, runs_of=10) == 0
+    printed = capsys.readouterr().out
+    assert 'visual trial of seed 2 left out (not a finished trial of the campaign)' in printed
+    assert '2 trials from 2 bag(s)' in printed
+    table = (out / 'evaluation' / 'table.csv').read_text()
+    visual = next(csv.DictReader(io.StringIO(table)))
+    assert (visual['modality'], visual['trials'], visual['successes']) == ('visual', '2', '1')

@@ -14,7 +14,9 @@ The output directory holds:
 - ``campaign.json``: what the campaign is (modalities, trials, seed, scenario, overrides...);
   ``--resume`` refuses to continue a campaign given different ones;
 - ``results.jsonl``: one JSON line per finished trial, appended and flushed at once, so that a
-  crashed campaign resumes after its last finished trial (an interrupted trial is run again);
+  crashed campaign resumes after its last finished trial (an interrupted trial is run again).
+  A trial is listed only once the recorder holds its result on disk
+  (``/vial_recorder/trial_results``), so the list never names a trial the bag lacks;
 - ``bag/``: the rosbag2 bag (MCAP) of every topic of the interface contract (raw images with
   ``--record-images``), written by ``vial_recorder``; a resumed campaign adds ``bag_resume<N>/``
   (a bag is never appended to). ``vial_evaluate <dir>/bag*`` reads them all;
@@ -37,6 +39,7 @@ import pathlib
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import yaml
@@ -53,6 +56,9 @@ BAG_NAME = 'bag'
 IDENTITY_KEYS = ('modalities', 'trials', 'seed', 'scenario', 'overrides', 'record_images',
                  'real_time_factor')
 RECORDER_READY_TIMEOUT = 30.0   # [s wall] for vial_recorder to subscribe
+# [s wall] for vial_recorder to write a trial result the orchestrator published before it
+# answered the goal: milliseconds on a quiet host, a few hundred on a loaded 2-core one.
+RECORDED_TIMEOUT = 20.0
 # Published by every system of the cell (rubber or DIGIT fingertips): a trial starts only once
 # the recorder has matched a publisher of each (a trial result it missed would be lost).
 EXPECTED_TOPICS = ('/clock', '/joint_states', '/ur5/tcp_pose', '/ur5/wrench', '/sim/truth',
@@ -215,6 +221,43 @@ class RecorderProcess:
         finally:
             client.node.destroy_client(status)
 
+    def follow(self, client):
+        """Follow ``/vial_recorder/trial_results`` from the client's node (the latched count
+        of trial results the bag holds on disk); undone by the client's close."""
+        from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
+        from std_msgs.msg import UInt32
+        latched = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
+                             durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
+        self._recorded = None
+        self._recorded_changed = threading.Condition()
+
+        def on_count(msg):
+            with self._recorded_changed:
+                self._recorded = msg.data
+                self._recorded_changed.notify_all()
+        client.node.create_subscription(UInt32, '/vial_recorder/trial_results', on_count,
+                                        latched)
+
+    def wait_recorded(self, count, timeout=RECORDED_TIMEOUT):
+        """Wait until the bag holds ``count`` trial results on disk; RuntimeError if not.
+
+        A trial counts as finished (results.jsonl) only once its result is in the bag: a
+        campaign killed right after a trial then never lists a trial its bag lacks.
+        """
+        deadline = time.monotonic() + timeout
+        with self._recorded_changed:
+            while self._recorded is None or self._recorded < count:
+                if self.proc.poll() is not None:
+                    raise RuntimeError(f'vial_recorder exited with code '
+                                       f'{self.proc.returncode} (log {self.log.name})')
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise RuntimeError(
+                        f'vial_recorder holds {self._recorded} trial results in {self.bag}, '
+                        f'expected {count}: it did not record the last one within '
+                        f'{timeout:g} s (log {self.log.name})')
+                self._recorded_changed.wait(min(left, 0.5))
+
     def stop(self, timeout=30.0):
         """SIGINT, wait for the bag to be closed, SIGKILL as the last resort; the exit code."""
         if self.proc.poll() is None:
@@ -249,6 +292,7 @@ def run(identity, output, resume=False, log=print, progress=True):
     logs.mkdir(exist_ok=True)
     bag = campaign.next_bag()
     recorder = None
+    in_bag = 0      # trials of this run, each a result in its bag
     try:
         groups = collections.OrderedDict()
         for tips, name, k in todo:
@@ -269,6 +313,7 @@ def run(identity, output, resume=False, log=print, progress=True):
                                                    logs / 'vial_recorder.log')
                         log(f'recording to {bag}')
                     log(f'recorder ready: {recorder.wait_matched(client)}')
+                    recorder.follow(client)
                     client.wait_ready()
                     for name, k in trials:
                         seed = identity['seed'] + k
@@ -277,8 +322,17 @@ def run(identity, output, resume=False, log=print, progress=True):
                         client.reset(seed)
                         started = time.monotonic()
                         result = client.insert(name)
+                        if not result.result.header.frame_id:
+                            # Refused before it started (TrialResult.msg): no trial ran, none
+                            # is recorded; the system is not whole, so the campaign stops.
+                            raise RuntimeError(
+                                f'the orchestrator refused the {name} trial {k + 1} (seed '
+                                f'{seed}) before it started: {result.message}; fix it and '
+                                f'continue with --resume --output {output}')
                         record = result_record(result.result, seed, time.monotonic() - started)
                         record.update(index=k, fingertips=tips, bag=bag.name)
+                        in_bag += 1
+                        recorder.wait_recorded(in_bag)
                         campaign.append(record)
                         if bar is not None:
                             bar.update(1)
@@ -385,11 +439,20 @@ def report(output, runs_of, paper=False, out=print):
     """Evaluate the campaign's bags: print the table, write it and the figures; exit code."""
     from vial_insertion import evaluate
     bags = [str(p) for p in bag_paths(output)]
-    argv = bags + ['--output-dir', str(pathlib.Path(output) / 'evaluation'),
-                   '--runs-of', str(runs_of)]
-    if paper:
-        argv.append('--paper')
-    code = evaluate.main(argv)
+    # The trials of results.jsonl, each in the bag it names. A bag can hold one more: a
+    # campaign killed between the recorder's write and the record's is run again on --resume,
+    # into the next bag, and must not count twice.
+    listed = {(r['bag'], r['modality'], r['seed'])
+              for r in read_results(pathlib.Path(output) / RESULTS_FILE)}
+    try:
+        evaluate.evaluate(bags, runs_of, pathlib.Path(output) / 'evaluation', paper,
+                          keep=lambda r: (pathlib.Path(r['bag']).name, r['modality'],
+                                          r['seed']) in listed)
+        code = 0
+    except (evaluate.bagio.BagError, OSError) as err:
+        print(f'vial_campaign: cannot evaluate the campaign: {err}', file=sys.stderr)
+        code = 2
+    sys.stdout.flush()
     out(f'bags: {", ".join(bags)}; results: {pathlib.Path(output) / RESULTS_FILE}')
     return code
 

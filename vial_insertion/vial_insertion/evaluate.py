@@ -398,9 +398,11 @@ def recover_unclosed(bags, out=None):
     return result
 
 
-def evaluate(bags, runs_of=None, output_dir='evaluation', paper=False, out=None):
+def evaluate(bags, runs_of=None, output_dir='evaluation', paper=False, out=None, keep=None):
     """Read the bags, print the table to ``out`` and write the outputs; return the rows.
 
+    ``keep``: a predicate on each trial result (a dict of bagio.RESULT_KEYS); the others are
+    left out with a note (vial_campaign keeps the trials of its results.jsonl).
     Raises bagio.BagError for a bag that cannot be read, or when no bag holds a trial result
     (a campaign bag without one, e.g. of a run interrupted in its first trial, is skipped with
     a note).
@@ -412,7 +414,12 @@ def evaluate(bags, runs_of=None, output_dir='evaluation', paper=False, out=None)
         trials = bagio.read_trial_results(bag)
         if not trials:
             empty.append(str(bag))
-        results.extend(trials)
+        for trial in trials:
+            if keep is None or keep(trial):
+                results.append(trial)
+            else:
+                out.write(f"{bag}: {trial['modality']} trial of seed {trial['seed']} left out "
+                          '(not a finished trial of the campaign)\n')
     if not results:
         raise bagio.BagError(f'{", ".join(empty)}: no trial results: '
                              f'{bagio.TRIAL_RESULT_TOPIC} holds no message')

@@ -300,7 +300,12 @@ class Orchestrator(Node):
             outcome = workflow.run_trial(self.port, config, modality, max_attempts)
         except Exception as e:  # noqa: B902 - a bug must not take the node down mid-cell
             log.error(f'trial crashed: {e!r}\n{traceback.format_exc()}')
-            return self._refused(modality, f'internal error: {e!r}')
+            # The trial started: its crash is a failed trial of the record, published as one.
+            _, reason, result = self._refused(modality, f'internal error: {e!r}')
+            result.seed = seed
+            result.header.frame_id = 'base_link'
+            self._pub_result.publish(result)
+            return False, reason, result
         result = self._result_msg(outcome, seed)
         self._pub_result.publish(result)
         line = (f'{modality} trial: {"SUCCESS" if outcome.success else "FAILED"}'

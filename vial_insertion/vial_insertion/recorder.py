@@ -14,7 +14,10 @@ Raw images (the wrist camera, both DIGITs, the detector's debug image) are recor
 
 ``/vial_recorder/status`` (std_srvs/Trigger) answers ``success`` once every publisher in the
 graph of a recorded topic is matched (a tool waits for it before the work it records starts)
-and the message counts so far.
+and the message counts so far. ``/vial_recorder/trial_results`` (std_msgs/UInt32, reliable,
+transient local) is the number of trial results written to the bag and put on disk so far: a
+tool that keeps its own list of finished trials (``vial_campaign``'s results.jsonl) waits for
+it before it counts a trial as finished, so that its list never holds a trial the bag lacks.
 
 Parameters: ``output`` (the bag directory; it must not exist), ``record_images`` (false),
 ``topics`` (names to record instead of the default set; each must be one of ``TOPIC_TYPES``),
@@ -40,6 +43,7 @@ from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import UInt32
 from std_srvs.srv import Trigger
 from vial_msgs.msg import ContactEvent, RackDetection, SceneTruth, TactileContact, TrialResult
 
@@ -130,6 +134,10 @@ class Recorder(Node):
                 cls, topic, lambda data, c=connection, t=topic: self._write(c, t, data), qos,
                 raw=True)
         self.create_service(Trigger, '~/status', self._on_status)
+        latched = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
+                             durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
+        self._recorded_trials = self.create_publisher(UInt32, '~/trial_results', latched)
+        self._recorded_trials.publish(UInt32(data=0))
 
     def unmatched(self):
         """Topics not ready to record: a publisher in the graph not matched yet, or an
@@ -162,6 +170,7 @@ class Recorder(Node):
                 # A trial is complete: put it on disk now (bagio.checkpoint), so that even a
                 # recorder killed outright leaves every finished trial recoverable.
                 bagio.checkpoint(self._writer)
+                self._recorded_trials.publish(UInt32(data=self._counts[topic]))
 
     def close(self):
         """Close the bag (idempotent): its summary and metadata.yaml are written."""

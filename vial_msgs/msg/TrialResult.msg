@@ -1,5 +1,8 @@
 # One finished insertion trial.
-std_msgs/Header header                 # stamp at release (or at abort)
+# The orchestrator publishes one on /insertion/trial_result for every trial that started; a
+# goal refused before its trial started (a bad goal, a node of the graph missing) is answered
+# with one whose header.frame_id is empty, and is not published.
+std_msgs/Header header                 # stamp at release (or at abort); frame_id "base_link"
 string modality                        # "visual", "force", "tactile" or "force_tactile"
 bool success                           # the vial was fully inside the targeted slot at release
 bool first_time_success                # success on the first descent
