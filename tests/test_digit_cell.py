@@ -4,17 +4,21 @@ The cell (ur5_driver_sim) renders each pad's frames from its depth camera; the t
 (vial_tactile) finds the contact in them. Only this test uses both: grasped at known offsets
 along the pad, a vial's tracked position follows the offset linearly; a vial grasped tilted
 turns the band; no contact shows no band; a rim hit turns the vial in the gel's grasp and the
-frames show it.
+frames show it; in the DIGIT grasp of the tactile trials (``tactile.grasp_raise``) a rim stops
+the tracker, by the slip of the vial's top edge, within 50 ms of simulated time of the first
+contact (issue 4), and a vial held still moves neither cue.
 """
 
 import math
 import os
+import pathlib
 
 # Offscreen rendering needs a headless GL before mujoco is imported (callers may set it).
 os.environ.setdefault('MUJOCO_GL', 'egl')
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+import yaml  # noqa: E402
 
 from ur5_driver_sim import kinematics  # noqa: E402
 from ur5_driver_sim.cell import Cell  # noqa: E402
@@ -25,6 +29,23 @@ from vial_tactile.pipeline import ContactTracker  # noqa: E402
 SENSORS = ('left', 'right')
 # Grip force on the gel (the DIGIT fingertip's limit) and the slow, careful closing speed.
 FORCE, CLOSE_SPEED = 40.0, 0.05
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+DESCENT_SPEED = 0.02   # [m/s] orchestrator.yaml motion.descent_speed
+RIM_OFFSET = 0.003     # [m] off a slot's centre: beyond the 1 mm clearance and 0.75 mm lead-in
+
+
+def default_thresholds():
+    """The tracker's default (deviation_threshold, slip_threshold) from its parameter file."""
+    path = ROOT / 'vial_tactile' / 'config' / 'digit_tracker.yaml'
+    params = yaml.safe_load(path.read_text())['digit_tracker']['ros__parameters']
+    return float(params['deviation_threshold']), float(params['slip_threshold'])
+
+
+def default_grasp_raise():
+    """tactile.grasp_raise of the orchestrator's parameter file [m]."""
+    path = ROOT / 'vial_insertion' / 'config' / 'orchestrator.yaml'
+    params = yaml.safe_load(path.read_text())['orchestrator']['ros__parameters']
+    return float(params['tactile']['grasp_raise'])
 
 
 # --- a small motion layer: straight TCP lines through the analytic IK ------------------------
@@ -91,6 +112,80 @@ def _trackers(cell, count=5):
 def _track(cell, trackers):
     frames = cell.render_digits()
     return {name: trackers[name].process(frames[name]) for name in SENSORS}
+
+
+def _move_watching(cell, position, speed, watch):
+    """Move the TCP straight to ``position`` (orientation kept), calling watch() each tick."""
+    start = cell.tcp_pose()
+    p0, p1 = start[:3, 3].copy(), np.asarray(position, dtype=float)
+    steps = max(10, int(math.ceil(np.linalg.norm(p1 - p0) / speed / cell.control_dt)))
+    q = cell.joint_targets()
+    tool = cell.tool_transform()
+    for k in range(1, steps + 1):
+        T = start.copy()
+        T[:3, 3] = p0 + (p1 - p0) * k / steps
+        q = kinematics.inverse_nearest(T, q, tool)
+        cell.set_joint_targets(q)
+        cell.control_step()
+        watch(cell)
+
+
+def rim_press_latency(cell, seed, axis, sign, thresholds, raise_, offset, speed):
+    """Press the grasped vial onto a rim; return ({cue: latency s or None}, turn in rad).
+
+    Grasped ``raise_`` above the nominal grasp, carried over the vacant slot nearest the rack
+    centre, ``offset`` off its centre along tool ``axis`` (1: along the pad, 0: the grip
+    axis) with ``sign``, the neutral taken at rest, then lowered 14 mm at ``speed``. A cue's
+    latency runs from the first 8 ms tick with a vial-rack force to the first 60 Hz frame
+    past its threshold (``thresholds``: deviation, slip; a slip threshold of 0 is off).
+    """
+    cell.reset(seed)
+    trackers = _trackers(cell)
+    top = _grasp_point(cell) + (0.0, 0.0, raise_)
+    _grip(cell, 0.03)
+    _move(cell, top + (0.0, 0.0, 0.04), speed=0.2)
+    _move(cell, top, speed=0.05)
+    _grip(cell, 0.0, CLOSE_SPEED)
+    _move(cell, top + (0.0, 0.0, 0.1), speed=0.1)
+    truth = cell.truth()
+    vacant = np.nonzero(~truth['slot_occupied'])[0]
+    slot = truth['slot_centres'][vacant[np.argmin(np.linalg.norm(
+        truth['slot_centres'][vacant] - truth['rack_pose'][:3, 3], axis=1))]]
+    tool = cell.tcp_pose()[:3, :3]
+    in_grasp = tool @ np.array([0.0, truth['vial_grasp_offset'], 0.0])
+    above = slot + sign * offset * tool[:, axis] - in_grasp + \
+        (0.0, 0.0, cell.vial_in_grasp_height() + 0.01)
+    _move(cell, above, speed=0.2, settle=0.3)
+    for name in SENSORS:
+        trackers[name].process(cell.render_digits()[name])
+        trackers[name].set_neutral()
+    tilt0 = cell.truth()['vial_tilt']
+    deviation_limit, slip_limit = thresholds
+    events = {'contact': None, 'deviation': None, 'slip': None}
+    next_frame = [cell.time]
+
+    def watch(c):
+        if events['contact'] is None and c.truth()['contact_force'] > 0.0:
+            events['contact'] = c.time
+        if c.time + 1e-9 >= next_frame[0]:
+            next_frame[0] += 1.0 / 60.0
+            frames = c.render_digits()
+            for name in SENSORS:
+                r = trackers[name].process(frames[name])
+                if events['deviation'] is None and r.deviation is not None and \
+                        abs(r.deviation) > deviation_limit:
+                    events['deviation'] = c.time
+                if events['slip'] is None and slip_limit > 0.0 and r.slip is not None and \
+                        abs(r.slip) > slip_limit:
+                    events['slip'] = c.time
+    _move_watching(cell, above - (0.0, 0.0, 0.014), speed, watch)
+    turn = cell.truth()['vial_tilt'] - tilt0
+    latency = {}
+    for cue in ('deviation', 'slip'):
+        hit = events[cue]
+        latency[cue] = None if events['contact'] is None or hit is None else \
+            hit - events['contact']
+    return latency, turn
 
 
 @pytest.fixture(scope='module')
@@ -229,3 +324,39 @@ def test_rim_hit_turns_the_vial_and_the_frames_show_it(cell):
         assert abs(change) == pytest.approx(math.degrees(turned), abs=1.0), name
     assert (after['left'].tilt - before['left'].tilt) * \
         (after['right'].tilt - before['right'].tilt) < 0.0
+
+
+# --- the tactile stop on a rim: issue 4's bar, 50 ms of simulated time from the first contact -
+
+@pytest.mark.parametrize('axis, sign', [(1, 1), (0, 1), (0, -1)],
+                         ids=['along the pad', 'along the grip axis +', 'along the grip axis -'])
+def test_a_rim_stops_the_tracker_within_50_ms_in_the_digit_grasp(cell, axis, sign):
+    # The vial slides up the gel (the rim holds it, the arm goes on down); in the DIGIT grasp
+    # its top edge is inside the image, so the band's end shows the slide. Pushed along the
+    # grip axis the vial does not turn, and the paper's deviation across the pad never moves.
+    latency, _ = rim_press_latency(cell, 4, axis, sign, default_thresholds(),
+                                   default_grasp_raise(), RIM_OFFSET, DESCENT_SPEED)
+    assert latency['slip'] is not None and latency['slip'] <= 0.050, latency
+    if axis == 0:
+        assert latency['deviation'] is None or latency['deviation'] > 0.050, latency
+
+
+def test_at_rest_in_the_digit_grasp_neither_cue_moves(cell):
+    # The stop's false-alarm side: held still over the rack, 0.5 s of frames.
+    cell.reset(6)
+    trackers = _trackers(cell)
+    top = _grasp_point(cell) + (0.0, 0.0, default_grasp_raise())
+    _grip(cell, 0.03)
+    _move(cell, top + (0.0, 0.0, 0.04), speed=0.2)
+    _move(cell, top, speed=0.05)
+    assert _grip(cell, 0.0, CLOSE_SPEED)['object_detected']
+    _move(cell, top + (0.0, 0.0, 0.1), speed=0.1, settle=0.3)
+    for name, result in _track(cell, trackers).items():
+        trackers[name].set_neutral()
+        assert trackers[name].neutral_ends[0] is not None, name   # the vial's top in view
+    deviation_limit, slip_limit = default_thresholds()
+    for _ in range(30):
+        _step(cell, 1.0 / 60.0)
+        for name, result in _track(cell, trackers).items():
+            assert abs(result.deviation) < deviation_limit / 2, name
+            assert abs(result.slip) < slip_limit / 2, name

@@ -49,6 +49,11 @@ orchestrator:
     force:
       descent_acceleration: 0.1           # the force method's lower acceleration (the paper)
       settle_time: 1.2                    # at rest before zeroing: the monitor's 1 s FIFO + margin
+    tactile:
+      grasp_raise: 0.006
+      # BEYOND THE PAPER: the DIGIT modalities grasp the vial 6 mm higher (TCP 4 mm below its
+      # top, V_h 41 mm): the top edge then lies 3.5 mm inside the sensor's 15 mm tall image, so
+      # a vial pushed up the gel by a rim shows the slide (digit_tracker slip_threshold)
     visual:
       close_up_distance: 0.20             # camera height over r_z for the second image
       camera_offset: [0.0, -0.09, -0.11]

@@ -17,6 +17,8 @@ from vial_insertion import workflow
 from vial_tactile import calibration
 
 CONFIG = workflow.load_config()
+# The calibration grasps as the tactile trials do: the DIGIT grasp (tactile.grasp_raise).
+GRASP_Z = CONFIG.for_fingertips('digit').pickup_position[2]
 
 
 class FakeArm:
@@ -40,7 +42,7 @@ class FakeArm:
 
     def gripper(self, command, width, force):
         if command == workflow.GRIPPER_CLOSE:
-            near = abs(self.T[2, 3] - self.config.pickup_position[2]) < 1e-6 and \
+            near = abs(self.T[2, 3] - GRASP_Z) < 1e-6 and \
                 np.linalg.norm(self.T[:2, 3] - self.vial) < 0.009
             self.closed_on = self.pad_offset() if near else None
             return workflow.GripperOutcome(True, 0.015 if near else 0.0, near)
@@ -111,8 +113,9 @@ def test_grasps_put_the_vial_at_each_known_offset_and_the_fit_recovers_the_mappi
     assert [c.true for c in checks] == pytest.approx(verify)
     assert max(abs(c.error) for c in checks) < 1e-9
     assert arm.references == 1 and arm.closed_on is None
-    # Every grasp came straight down from above its own point at the pick-up height.
-    grasps = [p for p in arm.moves if abs(p[2] - CONFIG.pickup_position[2]) < 1e-9]
+    # Every grasp came straight down from above its own point at the DIGIT grasp's height.
+    assert GRASP_Z == pytest.approx(CONFIG.pickup_position[2] + CONFIG.tactile_grasp_raise)
+    grasps = [p for p in arm.moves if abs(p[2] - GRASP_Z) < 1e-9]
     assert len(grasps) == len(offsets) + len(verify)
     along = [float((p[:2] - arm.vial) @ arm.T[:2, 1]) for p in grasps[:len(offsets)]]
     assert along == pytest.approx([-d for d in offsets])

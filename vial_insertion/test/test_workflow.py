@@ -79,6 +79,7 @@ class FakeCell:
         self.width = 0.0
         self.grasped = False
         self.slide = 0.0          # how far the vial slid up in the grasp (m)
+        self.v_h = V_H            # TCP to the vial's bottom in the grasp (m), set at the grasp
         self.elastic = 0.0        # the arm's overtravel after a stop, recovered on the next move
         pickup = np.array(config.pickup_position)
         bottom = pickup[2] - V_H
@@ -114,7 +115,7 @@ class FakeCell:
     def vial_bottom(self):
         """Return the vial's bottom height."""
         if self.grasped:
-            return self.T[2, 3] - V_H + self.slide + self.elastic
+            return self.T[2, 3] - self.v_h + self.slide + self.elastic
         return self.vial[2]
 
     def surface(self, xy):
@@ -170,7 +171,7 @@ class FakeCell:
             self._drop()
         vertical = np.linalg.norm(goal[:2] - start[:2]) < 1e-9
         if self.grasped and not vertical:
-            low = min(start[2], goal[2]) - V_H + self.slide
+            low = min(start[2], goal[2]) - self.v_h + self.slide
             if low < self.rack_top + 0.03 and (self._over_rack(start) or self._over_rack(goal)):
                 self.violations.append(f'move {n}: sideways with the vial bottom at {low:.4f}')
         if guarded:
@@ -183,7 +184,7 @@ class FakeCell:
 
     def _descend(self, record, start, goal, speed, acceleration, guarded):
         height, kind, slot = self.surface(self.vial_xy())
-        b_goal = goal[2] - V_H + self.slide
+        b_goal = goal[2] - self.v_h + self.slide
         if guarded and self.fault_on_descent == self.descents:
             self.force_ev = workflow.StopEvent(workflow.EVENT_SILENT, 'force_monitor', 0.0,
                                                'no wrench sample')
@@ -193,7 +194,7 @@ class FakeCell:
             if guarded and self.overshoot:
                 goal = goal - (0.0, 0.0, self.overshoot)
             return self._end(record, MOVE_OK, goal, speed, acceleration)
-        contact_z = height + V_H - self.slide
+        contact_z = height + self.v_h - self.slide
         if guarded:
             force = 25.0
             self.peak = max(self.peak, force)
@@ -247,8 +248,10 @@ class FakeCell:
             if self.vial is not None and not self.grasped and \
                     self.vial_state == workflow.VIAL_AT_PICKUP and \
                     np.linalg.norm(self.T[:2, 3] - self.vial[:2]) < 0.003 and \
-                    abs(self.T[2, 3] - V_H - self.vial[2]) < 0.003:
+                    0.002 < self.vial[2] + VIAL_LENGTH - self.T[2, 3] < 0.020:
+                # Pads on the vial's upper 2-20 mm: held, V_h where it was grasped.
                 self.grasped = True
+                self.v_h = self.T[2, 3] - self.vial[2]
                 self.width = VIAL_D
                 self.slide = 0.0
                 self.vial_state = workflow.VIAL_IN_GRASP
@@ -400,13 +403,20 @@ class FakeCell:
                 out.append(phase)
         return out
 
+    @property
+    def held_config(self):
+        """The TrialConfig's heights for the grasp made: V_h as grasped (the DIGIT grasp sits
+        higher, TrialConfig.for_fingertips)."""
+        return dataclasses.replace(CONFIG, vial_grip_height=self.v_h)
+
     def descent_moves(self):
         """Return the moves that made a descent (guarded, or the visual's down to below r_z)."""
+        held = self.held_config
         return [m for m in self.moves
-                if m['target'][2, 3] < CONFIG.approach_z - 1e-6 and m['grasped'] and
+                if m['target'][2, 3] < held.approach_z - 1e-6 and m['grasped'] and
                 m['start'][2] > m['target'][2, 3] and
                 np.allclose(m['start'][:2], m['target'][:2, 3]) and
-                abs(m['target'][2, 3] - CONFIG.descent_z) < 1e-9]
+                abs(m['target'][2, 3] - held.descent_z) < 1e-9]
 
 
 def run(cell, modality, config=CONFIG, max_attempts=0):
@@ -525,7 +535,10 @@ def test_every_modality_succeeds_first_time_on_a_perfect_detection(modality):
     assert cell.vial_state == workflow.VIAL_IN_SLOT and not cell.grasped
     assert outcome.target == pytest.approx((*slot_xy(cell, 5), R_Z))
     assert outcome.released and outcome.release_position is not None
-    assert outcome.release_position[2] == pytest.approx(CONFIG.descent_z)
+    assert outcome.release_position[2] == pytest.approx(cell.held_config.descent_z)
+    # The DIGIT modalities grasp higher on the vial (tactile.grasp_raise).
+    raised = CONFIG.tactile_grasp_raise if modality in ('tactile', 'force_tactile') else 0.0
+    assert cell.v_h == pytest.approx(V_H + raised, abs=1e-9)
     # The trial ends at home.
     assert cell.T[:3, 3] == pytest.approx(CONFIG.home_position)
     assert outcome.runtime > 0.0
@@ -752,7 +765,7 @@ def test_the_safety_height_is_never_violated(modality, error):
     assert min(finals) >= CONFIG.safety_z
     for m in cell.moves:
         if m['guarded']:
-            assert m['target'][2, 3] == pytest.approx(CONFIG.descent_z)
+            assert m['target'][2, 3] == pytest.approx(cell.held_config.descent_z)
 
 
 def test_a_descent_that_runs_below_the_safety_height_is_a_safety_stop():
@@ -892,6 +905,21 @@ def test_descents_run_at_the_common_speed():
         run(cell, modality)
         (descent,) = cell.descent_moves()
         assert descent['speed'] == CONFIG.descent_speed
+
+
+def test_the_digit_grasp_is_raised_by_grasp_raise_and_nothing_else_changes():
+    digit = CONFIG.for_fingertips('digit')
+    assert CONFIG.for_fingertips('rubber') is CONFIG
+    assert digit.pickup_position[2] == pytest.approx(CONFIG.pickup_position[2] + 0.006)
+    assert digit.pickup_position[:2] == CONFIG.pickup_position[:2]
+    assert digit.vial_grip_height == pytest.approx(V_H + 0.006)
+    # Every height derived from V_h keeps the vial's bottom where it was.
+    assert digit.descent_z - digit.vial_grip_height == pytest.approx(CONFIG.descent_z - V_H)
+    assert digit.placed(CONFIG.descent_z + 0.006) and not digit.placed(R_Z + V_H + 0.006)
+    with pytest.raises(ValueError, match='fingertips'):
+        CONFIG.for_fingertips('gecko')
+    assert workflow.TrialConfig(tactile_grasp_raise=0.0).for_fingertips('digit').vial_grip_height \
+        == pytest.approx(V_H)
 
 
 def test_math_sanity_of_the_default_heights():

@@ -105,6 +105,9 @@ class Routine:
 
     def __init__(self, port, tracker, config, log=print):
         """``config``: the orchestrator's TrialConfig (pick-up pose, speeds, grip force)."""
+        # The DIGIT grasp of the tactile trials (the paper: "the same top down grasp that will
+        # be used in later experiments").
+        config = config.for_fingertips('digit')
         self.port, self.tracker, self.config, self.log = port, tracker, config, log
         c = config
         self.grasp = np.asarray(c.pickup_position, dtype=float)

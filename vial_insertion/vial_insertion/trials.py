@@ -35,9 +35,8 @@ from vial_insertion import modalities
 from vial_insertion.system import parse_assignment, System, SystemStartError
 
 # The fingertips each modality runs with (the paper: rubber pads for visual and force, the
-# DIGIT fingertips for the tactile method).
-FINGERTIPS = {'visual': 'rubber', 'force': 'rubber', 'tactile': 'digit',
-              'force_tactile': 'digit'}
+# DIGIT fingertips for the tactile method): each modality's own ``fingertips``.
+FINGERTIPS = {name: modalities.REGISTRY[name].fingertips for name in modalities.names()}
 TRIAL_TIMEOUT = 900.0   # [s wall] one trial, at most
 
 

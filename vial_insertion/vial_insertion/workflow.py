@@ -524,6 +524,7 @@ CONFIG_KEYS = {
     'force.descent_acceleration': ('force_descent_acceleration',
                                    lambda v, k: _positive(v, k, MAX_ACCELERATION)),
     'force.settle_time': ('force_settle_time', _positive),
+    'tactile.grasp_raise': ('tactile_grasp_raise', _non_negative),
     'visual.close_up_distance': ('close_up_distance', _positive),
     'visual.camera_offset': ('camera_offset', lambda v, k: _vector(v, k, 3)),
     'search.spacing': ('search_spacing', _positive),
@@ -603,6 +604,7 @@ class TrialConfig:
     grip_force: float = 60.0
     release_width: float = 0.022
     drop_tolerance: float = 0.002
+    tactile_grasp_raise: float = 0.006
     close_up_distance: float = 0.20
     camera_offset: tuple = (0.0, -0.09, -0.11)
     search_spacing: float = PAPER_SPACING
@@ -646,6 +648,23 @@ class TrialConfig:
                 f'visual.close_up_distance ({self.close_up_distance}) brings the vial within '
                 f'{close_up_clearance:.4f} m of the rack top, less than '
                 f'heights.approach_clearance ({self.approach_clearance})')
+
+    def for_fingertips(self, fingertips):
+        """Return the config of a trial with ``fingertips`` ('rubber' or 'digit').
+
+        The DIGIT grasp (``tactile.grasp_raise``, beyond the paper) holds the vial that much
+        higher than the rubber one, its top edge inside the sensor's image: a vial pushed up
+        the gel by a rim then shows its slide (digit_tracker's slip). The pick goes that much
+        higher and V_h grows by as much.
+        """
+        if fingertips == 'rubber' or self.tactile_grasp_raise == 0.0:
+            return self
+        if fingertips != 'digit':
+            raise ValueError(f"fingertips must be 'rubber' or 'digit', got {fingertips!r}")
+        x, y, z = self.pickup_position
+        return dataclasses.replace(self, pickup_position=(x, y, z + self.tactile_grasp_raise),
+                                   vial_grip_height=self.vial_grip_height +
+                                   self.tactile_grasp_raise)
 
     @property
     def safety_z(self):
@@ -1361,4 +1380,5 @@ def run_trial(port, config, modality, max_attempts=0):
                          f'{max_attempts!r}')
     impl = modalities.create(modality)
     limit = max_attempts or config.max_attempts
-    return InsertContext(port, config, impl.name, limit).run(impl)
+    return InsertContext(port, config.for_fingertips(impl.fingertips), impl.name,
+                         limit).run(impl)

@@ -16,6 +16,13 @@ bool calibrated                   # true when position comes from a fitted calib
 bool neutral_set                  # true once the neutral position after the grasp is taken
 float64 deviation_normalized      # position_normalized minus the neutral position [1]
 float64 deviation                 # position minus the neutral position [m]
+# BEYOND THE PAPER: how far the contact's ends inside the image (the vial's top edge in the
+# DIGIT grasp) moved along the sensor's vertical since the neutral position: a vial sliding
+# along its own axis in the grasp. In the units of deviation_normalized (pixels over the
+# image width less one; positive down the image); NaN when no end of the neutral contact lay
+# inside the image, or as deviation_normalized.
+float64 slip_normalized
+float64 slip                      # slip_normalized through the calibration's slope [m]
 float64 area                      # area of the largest contact region [px^2]
 int32 region_count                # number of contact regions kept after the area filter
 float64 tilt                      # principal-axis angle of the largest region from vertical [rad]

@@ -12,6 +12,8 @@ digit_tracker:
     contact_frames: 3            # [frames] in contact averaged for a neutral or a calibration sample
     deviation_threshold: 0.025   # [1] armed: stop past this |deviation_normalized| (0.5 mm of 20)
     deviation_threshold_m: 0.0   # [m] armed and calibrated: also stop past this; 0 = off
+    slip_threshold: 0.01         # [1] armed: stop past this |slip_normalized| (the band end moved 4 px,
+                                 # 0.25 mm: the vial sliding along its axis; beyond the paper); 0 = off
     stop_on_contact_loss: true   # armed: stop when a sensor with a neutral position loses contact
     silence_timeout: 0.1         # [s of node clock] no frame this long = SENSOR_SILENT
     wall_silence_timeout: 3.0    # [s wall] the same when /clock stops too; 0 = off; above the

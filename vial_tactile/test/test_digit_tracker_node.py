@@ -57,9 +57,10 @@ def _stamp(seconds):
 class FakeCell:
     """Simulated time and two DIGIT streams; ``set`` changes what each sensor shows.
 
-    A sensor's scene is None (nothing touching), a vial offset in metres (pressed),
-    'silent' (no frames), 'small' (a 100x100 frame) or 'bgr8' (the right size, wrong
-    encoding). Time is held in lockstep with armed monitors by the bridge's own
+    A sensor's scene is None (nothing touching), a vial offset in metres (pressed), a pair
+    (offset, top row) for a vial whose top edge lies inside the image at that row (the band
+    ends there), 'silent' (no frames), 'small' (a 100x100 frame) or 'bgr8' (the right size,
+    wrong encoding). Time is held in lockstep with armed monitors by the bridge's own
     ``LockstepGate``, as ur5_bridge does, so the heartbeats are checked against the real
     gate. With ``hold`` set it also waits, after each frame, for the node's TactileContact
     of it: the node clock then never runs ahead of the node's work, so a loaded host (other
@@ -106,12 +107,15 @@ class FakeCell:
             return 'rgb8', np.zeros((100, 100, 3), np.uint8)
         if scene is None or scene == 'bgr8':
             return ('bgr8' if scene else 'rgb8'), self._render[sensor].render()
+        offset, top = scene if isinstance(scene, tuple) else (scene, 0)
         # The right pad faces the left one: the same offset appears mirrored on it.
-        offset = scene if sensor == 'left' else -scene
-        key = (sensor, offset)
+        offset = offset if sensor == 'left' else -offset
+        key = (sensor, offset, top)
         if key not in self._depth:
-            self._depth[key] = self._render[sensor].indentation_for_cylinder(
+            depth = self._render[sensor].indentation_for_cylinder(
                 offset, 0.0, PRESS, VIAL_RADIUS)
+            depth[:top] = 0.0            # above the vial's top edge nothing presses the gel
+            self._depth[key] = depth
         return 'rgb8', self._render[sensor].render(self._depth[key])
 
     def heartbeat(self, msg):
@@ -524,3 +528,32 @@ def test_tactile_stop_heartbeats_and_silence(nodes, harness, tmp_path, ros_clien
     assert harness.cell.lockstep_timeouts == 0 and harness.cell.hold_timeouts == 0
     since = harness.cell.set(right=0.0)
     harness.contact('right', since, lambda m: m.status == OK and m.in_contact)
+
+
+def test_a_vial_sliding_along_its_axis_stops_on_the_slip(nodes, harness, tmp_path, ros_client):
+    """The band's top end moves up 8 px while its place across stays: a slip stop."""
+    stop = FakeStop(ros_client.node, ReentrantCallbackGroup())
+    harness.start(nodes, tmp_path)
+    assert harness.call('capture_reference').success
+    harness.settle(left=(0.0, 60), right=(0.0, 60))
+    reply = harness.call('set_neutral')
+    assert reply.success, reply.message
+    since = harness.cell.t
+    for sensor in SENSORS:
+        msg = harness.contact(sensor, since, lambda m: m.in_contact and m.neutral_set)
+        # The band's end is found to a pixel or so under the sensor's noise.
+        assert msg.slip_normalized == pytest.approx(0.0, abs=2.0 / 319.0)
+        assert math.isnan(msg.slip)              # no calibration: no metres
+    reply = harness.call('arm', data=True)
+    assert reply.success and '|slip_normalized| > 0.01' in reply.message, reply.message
+    step_at = harness.cell.set(left=(0.0, 52), right=(0.0, 52))
+    trigger = harness.contacts.wait(
+        lambda m: _seconds(m.header.stamp) > step_at and m.in_contact, what='the slid frame')
+    assert trigger.slip_normalized == pytest.approx(-8.0 / 319.0, abs=2.0 / 319.0)
+    assert abs(trigger.deviation_normalized) < 0.025    # the paper's deviation: no stop
+    event = harness.events.wait(lambda e: True, what='the slip stop event')
+    assert event.reason == ContactEvent.REASON_TACTILE_DEVIATION and event.stop_sent
+    assert 'slip_normalized' in event.message and 'slid along its axis' in event.message
+    assert event.deviation_ratio == pytest.approx(8.0 / 319.0, abs=2.0 / 319.0)
+    assert event.threshold_ratio == pytest.approx(0.01)
+    assert len(stop.calls) == 1

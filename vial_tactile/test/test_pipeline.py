@@ -7,7 +7,7 @@ import pytest
 
 from vial_tactile.pipeline import (
     contact_regions, ContactTracker, difference_image, FrameError, NoContactError,
-    NoReferenceError, normalise, region_from_polygon, threshold, TrackerParams)
+    NoReferenceError, normalise, region_ends, region_from_polygon, threshold, TrackerParams)
 
 H, W = 240, 320
 # TACTO's DIGIT pixel noise (std 7 of 255), as the simulated sensor has.
@@ -32,6 +32,14 @@ def _disc(image, cx, cy, radius, add=70.0):
     y, x = np.mgrid[0:H, 0:W]
     out = image.copy()
     out[(x - cx) ** 2 + (y - cy) ** 2 <= radius ** 2] += add
+    return out
+
+
+def _band(image, x0, x1, y0, y1, add=70.0):
+    """Return a copy of ``image`` with rows y0..y1 of columns x0..x1 brightened: a vial's
+    pressed band, its ends at rows y0 and y1 (on the border when 0 or H - 1)."""
+    out = image.copy()
+    out[y0:y1 + 1, x0:x1 + 1] += add
     return out
 
 
@@ -247,6 +255,55 @@ def test_neutral_averaged_over_next_frames(tracker, rng):
     assert tracker.neutral == pytest.approx(110.0 / (W - 1), abs=0.005)
     result = tracker.process(_noisy(_disc(_background(), 110.0, 120.0, 40), rng))
     assert result.deviation == pytest.approx(0.0, abs=0.005)
+
+
+def test_region_ends_inside_and_on_the_border():
+    binary = np.zeros((H, W), np.uint8)
+    binary[40:H, 150:171] = 1                     # a band from row 40 down off the image
+    (band,) = contact_regions(binary, 50.0)
+    assert region_ends(band, H) == (40.0, None)
+    binary[:] = 0
+    binary[0:200, 150:171] = 1                    # cut by the top border, ends at row 199
+    (band,) = contact_regions(binary, 50.0)
+    assert region_ends(band, H) == (None, 199.0)
+
+
+def test_slip_follows_the_end_of_a_band_and_not_its_centre_across(tracker, rng):
+    # A vial's band from row 40 down to the bottom border, as the DIGIT grasp images its top
+    # edge: pushed up 6 px, the end moves 6 px, the position across does not move at all.
+    bg = _background()
+    tracker.process(_noisy(_band(bg, 150, 170, 40, H - 1), rng))
+    tracker.set_neutral()
+    assert tracker.neutral_ends == (40.0, None)
+    still = tracker.process(_noisy(_band(bg, 150, 170, 40, H - 1), rng))
+    assert still.slip == pytest.approx(0.0, abs=1e-9)
+    pushed = tracker.process(_noisy(_band(bg, 150, 170, 34, H - 1), rng))
+    assert pushed.slip == pytest.approx(-6.0 / (W - 1), abs=1e-9)
+    assert pushed.deviation == pytest.approx(0.0, abs=0.002)
+    # Pushed past the top border: the slip counts to the border, a lower bound (40 px).
+    gone = tracker.process(_noisy(_band(bg, 150, 170, 0, H - 1), rng))
+    assert gone.slip == pytest.approx(-40.0 / (W - 1), abs=1e-9)
+
+
+def test_slip_of_a_disc_is_its_shift_down_the_image(tracker, rng):
+    # Both ends inside: the mean of their shifts, the region's shift along y.
+    tracker.set_neutral(num_frames=2)
+    for _ in range(2):
+        tracker.process(_noisy(_disc(_background(), 150.0, 120.0, 40), rng))
+    top, bottom = tracker.neutral_ends
+    assert top == pytest.approx(80.0, abs=1.0) and bottom == pytest.approx(160.0, abs=1.0)
+    moved = tracker.process(_noisy(_disc(_background(), 150.0, 130.0, 40), rng))
+    assert moved.slip == pytest.approx(10.0 / (W - 1), abs=1.0 / (W - 1))
+
+
+def test_no_slip_for_a_band_across_the_whole_sensor_or_without_neutral(tracker, rng):
+    bg = _background()
+    first = tracker.process(_noisy(_band(bg, 150, 170, 0, H - 1), rng))
+    assert first.slip is None                      # no neutral yet
+    tracker.set_neutral()
+    assert tracker.neutral_ends == (None, None)
+    assert tracker.process(_noisy(_band(bg, 150, 170, 0, H - 1), rng)).slip is None
+    assert tracker.process(_noisy(bg, rng)).slip is None     # no contact
 
 
 def test_references_are_copied(rng):

@@ -12,8 +12,9 @@ Topics
     publishes ``/monitors/heartbeat`` (vial_msgs/MonitorHeartbeat, reliable) while armed.
 
 Values that do not exist for a frame are NaN: ``position_normalized`` and ``tilt`` without
-contact, ``deviation*`` without contact or neutral position, ``position`` and ``deviation``
-(metres) also without a calibration for that sensor (``calibrated`` false). ``area`` and
+contact, ``deviation*`` without contact or neutral position, ``slip*`` also when no end of
+the neutral contact lay inside the image, ``position``, ``deviation`` and ``slip`` (metres)
+also without a calibration for that sensor (``calibrated`` false). ``area`` and
 ``region_count`` are 0 without contact.
 
 Services (``~`` = ``/digit_tracker``)
@@ -37,14 +38,16 @@ The tactile stop
     While armed, each frame of a sensor that has a neutral position is checked: the arm is
     stopped (``/ur5/stop``) when ``|deviation_normalized| > deviation_threshold``, or, for a
     calibrated sensor and ``deviation_threshold_m`` > 0, when ``|deviation| >
-    deviation_threshold_m`` (either test stops). It is also stopped when such a sensor loses
+    deviation_threshold_m``, or (beyond the paper) when ``|slip_normalized| > slip_threshold``
+    (any test stops). It is also stopped when such a sensor loses
     contact (``stop_on_contact_loss``), when any sensor sends a bad frame, or when any sensor
     goes silent: a stop loop that cannot see must not let the descent go on. The stop
     disarms the node. Each stop is published on ``~/contact`` (vial_msgs/ContactEvent,
     reliable) once ``/ur5/stop`` has answered: reason REASON_TACTILE_DEVIATION (a deviation or
     a lost contact), REASON_SENSOR_INVALID (a bad frame) or REASON_SENSOR_SILENT, with
-    ``stop_sent`` saying whether the stop was confirmed; ``deviation_ratio`` is the largest
-    ``|deviation_normalized|`` of the stopping frame and ``threshold_ratio`` the threshold.
+    ``stop_sent`` saying whether the stop was confirmed; ``deviation_ratio`` is the
+    ``|deviation_normalized|`` (or, for a slip stop, ``|slip_normalized|``) of the stopping
+    frame and ``threshold_ratio`` the threshold it passed.
     The orchestrator reads it to tell a contact from a sensor fault.
 
 Lockstep (README, "Lockstep")
@@ -136,6 +139,12 @@ PARAMETERS = {
         0.025, 'armed: stop when |deviation_normalized| of a sensor exceeds this '
         '[1, normalised sensor width] (0.025 is 0.5 mm on the 20 mm gel; the contact '
         "centroid's frame-to-frame jitter is about 0.002)", (1.0e-6, 1.0)),
+    # 0.01: 3.2 px, so the end of the band has moved 4 px (0.25 mm); at rest it keeps its
+    # row (measured: bench/tactile_rim_latency.py; a pixel is 1/16 mm of the 20 mm gel).
+    'slip_threshold': (
+        0.01, "armed: stop when |slip_normalized| of a sensor exceeds this [1, as "
+        "deviation_threshold]: the vial sliding along its axis in the grasp (beyond the "
+        "paper); 0 = off", (0.0, 1.0)),
     'deviation_threshold_m': (
         0.0, 'armed and calibrated: also stop when |deviation| exceeds this [m]; 0 = off',
         (0.0, 0.05)),
@@ -356,6 +365,7 @@ class DigitTracker(Node):
         contact = TactileContact(header=msg.header, sensor=sensor.name)
         stop_reason = None
         stop_code = ContactEvent.REASON_TACTILE_DEVIATION
+        stop_value, stop_limit = NAN, self._p['deviation_threshold']
         with self._lock:
             self._mark_received(sensor, now, msg.header)
             if error is not None:
@@ -389,8 +399,10 @@ class DigitTracker(Node):
                 if result is not None:
                     self._fill_result(contact, sensor, result)
                     if self._armed:
-                        stop_reason = self._stop_reason(sensor, result, contact)
-                        stop_code = ContactEvent.REASON_TACTILE_DEVIATION
+                        why = self._stop_reason(sensor, result, contact)
+                        if why is not None:
+                            stop_reason, stop_value, stop_limit = why
+                            stop_code = ContactEvent.REASON_TACTILE_DEVIATION
                 self._feed_job(sensor, frame, result)
             epoch = self._arm_epoch
             acknowledge = self._armed
@@ -411,7 +423,7 @@ class DigitTracker(Node):
         self._pub_contact.publish(contact)
         if stop_reason is not None:
             self._stop_and_disarm(stop_reason, sensor, msg.header.stamp, stop_code,
-                                  contact.deviation_normalized)
+                                  stop_value, stop_limit)
         elif acknowledge:
             with self._lock:
                 # Not if ~/arm disarmed (or re-armed) while this frame was processed: a late
@@ -442,6 +454,8 @@ class DigitTracker(Node):
         contact.neutral_set = sensor.tracker.neutral is not None
         contact.deviation_normalized = NAN
         contact.deviation = NAN
+        contact.slip_normalized = NAN
+        contact.slip = NAN
         contact.area = 0.0
         contact.region_count = 0
         contact.tilt = NAN
@@ -466,24 +480,39 @@ class DigitTracker(Node):
             if cal is not None:
                 # The mapping is linear: a deviation maps through the slope alone.
                 contact.deviation = cal.slope * result.deviation
+        if result.slip is not None:
+            contact.slip_normalized = result.slip
+            if cal is not None:
+                # Square pixels: the slope across the sensor holds along it too.
+                contact.slip = cal.slope * result.slip
 
     def _stop_reason(self, sensor, result, contact):
-        """Why this frame stops the arm, or None (called while armed, under the lock)."""
+        """Why this frame stops the arm, or None (called while armed, under the lock).
+
+        A reason is (text, the value that passed its threshold, that threshold): the
+        ContactEvent's deviation_ratio and threshold_ratio.
+        """
         neutral = sensor.tracker.neutral
         if neutral is None:
             return None
+        limit = self._p['deviation_threshold']
         if not result.in_contact:
             if self._p['stop_on_contact_loss']:
-                return f'{sensor.name} lost contact (neutral position {neutral:.4f})'
+                return (f'{sensor.name} lost contact (neutral position {neutral:.4f})', NAN,
+                        limit)
             return None
-        limit = self._p['deviation_threshold']
         if abs(result.deviation) > limit:
             return (f'{sensor.name} deviation_normalized {result.deviation:+.4f} beyond '
-                    f'+-{limit:g}')
+                    f'+-{limit:g}', result.deviation, limit)
         limit_m = self._p['deviation_threshold_m']
         if limit_m > 0.0 and sensor.calibration is not None and \
                 abs(contact.deviation) > limit_m:
-            return f'{sensor.name} deviation {contact.deviation:+.5f} m beyond +-{limit_m:g} m'
+            return (f'{sensor.name} deviation {contact.deviation:+.5f} m beyond +-{limit_m:g} m',
+                    result.deviation, limit)
+        slip_limit = self._p['slip_threshold']
+        if slip_limit > 0.0 and result.slip is not None and abs(result.slip) > slip_limit:
+            return (f'{sensor.name} slip_normalized {result.slip:+.4f} beyond +-{slip_limit:g} '
+                    '(the vial slid along its axis in the grasp)', result.slip, slip_limit)
         return None
 
     def _feed_job(self, sensor, frame, result):
@@ -543,9 +572,9 @@ class DigitTracker(Node):
         log.info(f'/ur5/stop answered: {response.message}')
         return True
 
-    def _publish_event(self, code, reason, confirmed, stamp, deviation):
+    def _publish_event(self, code, reason, confirmed, stamp, deviation, threshold):
         msg = ContactEvent(reason=code, source=self.get_name(), stop_sent=confirmed,
-                           threshold_ratio=float(self._p['deviation_threshold']),
+                           threshold_ratio=float(threshold),
                            deviation_ratio=abs(float(deviation)), peak_force=0.0)
         msg.header.stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
         msg.header.frame_id = ''
@@ -553,11 +582,12 @@ class DigitTracker(Node):
         self._pub_event.publish(msg)
 
     def _stop_and_disarm(self, reason, sensor=None, stamp=None,
-                         code=ContactEvent.REASON_SENSOR_SILENT, deviation=NAN):
+                         code=ContactEvent.REASON_SENSOR_SILENT, deviation=NAN, threshold=None):
         confirmed = self._call_stop(reason)
         # Before the heartbeats below: the bridge's move result and this event race to the
         # orchestrator anyway, but the event then at least leaves before simulated time moves.
-        self._publish_event(code, reason, confirmed, stamp, deviation)
+        self._publish_event(code, reason, confirmed, stamp, deviation,
+                            self._p['deviation_threshold'] if threshold is None else threshold)
         with self._lock:
             self._stopping = False
             self._arm_epoch += 1
@@ -824,6 +854,8 @@ class DigitTracker(Node):
         response.message = (
             f"armed: stop when |deviation_normalized| > {self._p['deviation_threshold']:g}"
             + (f' or |deviation| > {limit_m:g} m (calibrated)' if limit_m > 0.0 else '')
+            + (f" or |slip_normalized| > {self._p['slip_threshold']:g}"
+               if self._p['slip_threshold'] > 0.0 else '')
             + f" on {', '.join(watched)}")
         self.get_logger().info(response.message)
         return response

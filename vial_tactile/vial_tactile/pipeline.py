@@ -17,6 +17,12 @@ it. It also adds one guard the paper does not have, a floor on ``max(delta)``: m
 normalisation stretches any image to [0, 1], pure sensor noise included, so the normalised
 image alone cannot tell a frame without contact from one with contact.
 
+Beyond the paper, the slip: how far the contact region's ends inside the image moved along the
+sensor's vertical axis since the neutral position (``region_ends``, ``TrackResult.slip``). A
+vial pushed up in the grasp by a rim slides along its own axis; its pressed band then keeps
+its place across the sensor, and only the end of the band (the vial's top edge, when the
+grasp puts it inside the image) shows the slide, one pixel per pixel.
+
 Image conventions: frames are uint8 RGB arrays of shape (H, W, 3), row 0 at the top. Image x
 is the column index (W axis), image y the row index (H axis, pointing down). "Across the
 sensor" is image x: a normalised position of 0 is the left image edge (column 0) and 1 the
@@ -150,6 +156,13 @@ class TrackResult:
             contact.
         deviation: ``position_normalized`` minus the neutral position (normalised units);
             None without contact or while no neutral position is set.
+        slip: how far the largest region's ends moved along image y since the neutral
+            position, in the units of ``deviation`` (pixels / (W - 1): square pixels, so the
+            calibration's slope maps it to metres too); positive towards +y (down the image).
+            The mean over the ends that lay inside the image at the neutral position (not on
+            its border); an end since pushed onto the border counts there, a lower bound of
+            its shift. None without contact, without a neutral position, or when no end of
+            the neutral region lay inside the image (a band across the whole sensor).
         peak_delta: ``max(delta)`` in grey levels, the value checked against
             ``TrackerParams.min_peak_delta``.
         regions: every surviving region, largest first.
@@ -165,6 +178,7 @@ class TrackResult:
     deviation: Optional[float]
     peak_delta: float
     regions: List[ContactRegion] = field(default_factory=list)
+    slip: Optional[float] = None
 
 
 def _check_image(image, name):
@@ -355,6 +369,24 @@ def contact_regions(binary, min_area):
     return regions
 
 
+def region_ends(region, height, margin=1):
+    """Return (top, bottom): the region's extreme rows, each None when on the image border.
+
+    ``top`` is the smallest y of the region's polygon and ``bottom`` the largest; an end
+    within ``margin`` rows of the image's top (row 0) or bottom (row ``height - 1``) is cut by
+    the border, not an end of the contact, and is None.
+    """
+    ys = region.polygon[:, 1]
+    top, bottom = float(ys.min()), float(ys.max())
+    return (top if top > margin else None,
+            bottom if bottom < height - 1 - margin else None)
+
+
+def _extremes(region):
+    ys = region.polygon[:, 1]
+    return float(ys.min()), float(ys.max())
+
+
 class ContactTracker:
     """Track the contact of one DIGIT sensor over a stream of frames.
 
@@ -372,6 +404,7 @@ class ContactTracker:
                 f'params must be a TrackerParams, got {type(self._params).__name__}')
         self._refs = None
         self._neutral = None
+        self._neutral_ends = (None, None)
         self._neutral_pending = 0
         self._neutral_samples = []
         self._last = None
@@ -426,8 +459,14 @@ class ContactTracker:
     def clear_neutral(self):
         """Forget the neutral position (and any averaging in progress)."""
         self._neutral = None
+        self._neutral_ends = (None, None)
         self._neutral_pending = 0
         self._neutral_samples = []
+
+    @property
+    def neutral_ends(self):
+        """(top, bottom) rows of the neutral region's ends inside the image (None: none)."""
+        return self._neutral_ends
 
     def set_neutral(self, num_frames=0):
         """Set the neutral contact position the deviation is measured from.
@@ -451,6 +490,7 @@ class ContactTracker:
                     'cannot set the neutral position: the last frame showed no contact '
                     '(grasp the vial and process a frame first)')
             self._neutral = self._last.position_normalized
+            self._neutral_ends = region_ends(self._last.regions[0], self._refs[0].shape[0])
         else:
             self._neutral_pending = num_frames
 
@@ -483,11 +523,11 @@ class ContactTracker:
         if peak >= self._params.min_peak_delta:
             binary = threshold(normalise(delta), self._params.threshold)
             regions = contact_regions(binary, self._params.min_area)
-        result = self._result(regions, peak, frame.shape[1])
+        result = self._result(regions, peak, frame.shape[1], frame.shape[0])
         self._last = result
         return result
 
-    def _result(self, regions, peak, width):
+    def _result(self, regions, peak, width, height):
         """Build the TrackResult from the surviving regions and update the neutral average."""
         if not regions:
             return TrackResult(
@@ -496,13 +536,27 @@ class ContactTracker:
         best = regions[0]
         position = best.centre[0] / (width - 1)
         if self._neutral_pending > 0:
-            self._neutral_samples.append(position)
+            self._neutral_samples.append((position, region_ends(best, height)))
             self._neutral_pending -= 1
             if self._neutral_pending == 0:
-                self._neutral = float(np.mean(self._neutral_samples))
+                self._neutral = float(np.mean([p for p, _ in self._neutral_samples]))
+                ends = [e for _, e in self._neutral_samples]
+                # An end counts only if it was inside the image in every sample.
+                self._neutral_ends = tuple(
+                    None if any(e[k] is None for e in ends) else
+                    float(np.mean([e[k] for e in ends])) for k in (0, 1))
                 self._neutral_samples = []
         deviation = None if self._neutral is None else position - self._neutral
         return TrackResult(
             in_contact=True, position_normalized=position, centre_px=best.centre,
             area=best.area, region_count=len(regions), tilt=best.tilt, deviation=deviation,
-            peak_delta=peak, regions=regions)
+            peak_delta=peak, regions=regions, slip=self._slip(best, width))
+
+    def _slip(self, region, width):
+        if self._neutral is None:
+            return None
+        shifts = [now - then for now, then in zip(_extremes(region), self._neutral_ends)
+                  if then is not None]
+        if not shifts:
+            return None
+        return float(np.mean(shifts)) / (width - 1)

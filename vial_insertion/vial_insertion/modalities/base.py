@@ -20,6 +20,9 @@ class Modality:
     """One way of inserting the vial; subclasses set ``name`` and implement ``insert``."""
 
     name = ''
+    # The fingertips it runs with (the paper: rubber pads for visual and force, DIGIT
+    # sensors for the tactile method); the DIGIT grasp sits higher (TrialConfig.for_fingertips).
+    fingertips = 'rubber'
 
     def before_pick(self, ctx):
         """Run before the pick, with the gripper open and empty (nothing by default)."""

@@ -17,6 +17,7 @@ class ForceTactileModality(GuardedModality):
     """Force and tactile stops armed together."""
 
     name = 'force_tactile'
+    fingertips = 'digit'
 
     def before_pick(self, ctx):
         """Capture the tactile reference images with the gripper open."""

@@ -61,6 +61,7 @@ class TactileModality(GuardedModality):
     """Visual and tactile feedback (the paper's "Visual & Tactile")."""
 
     name = 'tactile'
+    fingertips = 'digit'
 
     def before_pick(self, ctx):
         """Capture the reference images with the gripper open."""
