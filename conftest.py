@@ -43,6 +43,10 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('MUJOCO_GL', 'egl')
 os.environ.setdefault('PYOPENGL_PLATFORM', 'egl')
 os.environ.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
+# The stack's Fast DDS profile, for the test process and every node it starts (tools/env.sh
+# sets it too; vial_common/config/fastdds_profile.xml says why).
+os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(
+    pathlib.Path(__file__).resolve().parent / 'vial_common' / 'config' / 'fastdds_profile.xml'))
 
 
 def executable(package: str, name: str) -> pathlib.Path:

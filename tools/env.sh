@@ -10,6 +10,9 @@ export CMAKE_PREFIX_PATH="${VIRTUAL_ENV}"
 unset COLCON_PREFIX_PATH
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 export PYOPENGL_PLATFORM="${PYOPENGL_PLATFORM:-egl}"
+# The stack's Fast DDS profile (see the file: reliable repairs in 50 ms, not 3 s), for every
+# process started from this shell: ros2 run, the tools, the tests.
+export FASTRTPS_DEFAULT_PROFILES_FILE="${FASTRTPS_DEFAULT_PROFILES_FILE:-$_vial_root/vial_common/config/fastdds_profile.xml}"
 if [ -f "$_vial_root/install/setup.bash" ]; then
   # shellcheck disable=SC1091
   . "$_vial_root/install/setup.bash"

@@ -14,9 +14,9 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, SetEnvironmentVariable
 from launch.conditions import IfCondition
-from launch.substitutions import LaunchConfiguration, PythonExpression
+from launch.substitutions import EnvironmentVariable, LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
@@ -71,7 +71,12 @@ def generate_launch_description():
                     parameters=[_params_file(package, name), {'use_sim_time': use_sim_time}],
                     **kwargs)
 
+    # The stack's Fast DDS profile (vial_common/config/fastdds_profile.xml), unless one is set.
+    profile = SetEnvironmentVariable('FASTRTPS_DEFAULT_PROFILES_FILE', EnvironmentVariable(
+        'FASTRTPS_DEFAULT_PROFILES_FILE', default_value=os.path.join(
+            get_package_share_directory('vial_common'), 'config', 'fastdds_profile.xml')))
     return LaunchDescription(arguments + [
+        profile,
         bridge,
         node('vial_perception', 'rack_detector'),
         node('vial_tactile', 'digit_tracker',

@@ -49,6 +49,7 @@ import time
 
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
 from ament_index_python.packages import PackageNotFoundError
+from vial_common import dds
 
 BACKENDS = ('mujoco', 'urscript')
 FINGERTIPS = ('rubber', 'digit')
@@ -257,7 +258,9 @@ class System:
             self._refuse_if_up(probe)
             self.log_dir = pathlib.Path(self._log_dir or tempfile.mkdtemp(prefix='vial_system_'))
             self.log_dir.mkdir(parents=True, exist_ok=True)
-            env = os.environ.copy()
+            # Our Fast DDS profile (vial_common/config/fastdds_profile.xml: a DIGIT frame's
+            # lost fragment repaired in 50 ms, not Fast DDS's 3 s heartbeat).
+            env = dds.with_profile(os.environ.copy())
             env.setdefault('PYTHONUNBUFFERED', '1')         # log tails show the latest lines
             env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')  # plain log files
             for name, cmd in commands:
