@@ -557,3 +557,32 @@ def test_a_vial_sliding_along_its_axis_stops_on_the_slip(nodes, harness, tmp_pat
     assert event.deviation_ratio == pytest.approx(8.0 / 319.0, abs=2.0 / 319.0)
     assert event.threshold_ratio == pytest.approx(0.01)
     assert len(stop.calls) == 1
+
+
+def test_arming_waits_for_a_late_sensor_and_refuses_a_silent_one(
+        nodes, harness, tmp_path, ros_client):
+    FakeStop(ros_client.node, ReentrantCallbackGroup())
+    harness.start(nodes, tmp_path, service_timeout=3.0)
+    assert harness.call('capture_reference').success
+    harness.settle(left=0.0, right=0.0)
+    assert harness.call('set_neutral').success
+    # Silent for a moment (a frame late on a loaded host), back 0.5 s into the arm call.
+    silent_from = harness.cell.set(right='silent')
+    harness.contacts.wait(lambda m: m.sensor == 'right' and _seconds(m.header.stamp) >
+                          silent_from and m.status == TactileContact.STATUS_SENSOR_SILENT,
+                          what='SENSOR_SILENT')
+    threading.Timer(0.5, lambda: harness.cell.set(right=0.0)).start()
+    started = time.monotonic()
+    reply = harness.call('arm', data=True)
+    assert reply.success and reply.message.startswith('armed'), reply.message
+    assert time.monotonic() - started >= 0.4
+    assert harness.call('arm', data=False).success
+    # Silent for good: refused once service_timeout has passed, naming the sensor.
+    silent_from = harness.cell.set(right='silent')
+    harness.contacts.wait(lambda m: m.sensor == 'right' and _seconds(m.header.stamp) >
+                          silent_from and m.status == TactileContact.STATUS_SENSOR_SILENT,
+                          what='SENSOR_SILENT')
+    started = time.monotonic()
+    reply = harness.call('arm', data=True)
+    assert not reply.success and 'right is not publishing' in reply.message, reply.message
+    assert time.monotonic() - started >= 2.9

@@ -80,7 +80,13 @@ Silence
     however late the timer runs on a loaded one (at 30 Hz the second late frame would come
     only after the timeout). Stamps on another clock than the node's never declare silence
     alone: the gap on the node clock is required as well. A wall-clock check
-    (``wall_silence_timeout``) covers a ``/clock`` that stops too.
+    (``wall_silence_timeout``) covers a ``/clock`` that stops too. Arming restarts the count
+    (both the node clock's and the stamps'): frames published before the arming are not
+    gated and may still be in flight, one 230 kB stream behind the other (measured: 80 ms
+    on the loaded 2-core host, a trial stopped 13 ms after arming on a "silent" sensor whose
+    frames came 1 ms later); armed, a silent sensor is reported within ``silence_timeout`` of
+    the later of its last frame and the arming. Arming itself waits up to ``service_timeout``
+    for a sensor that is late just then.
 """
 
 import os
@@ -188,6 +194,9 @@ class _Sensor:
         self.topic = f'/digit/{name}/image_raw'      # replaced by the resolved name
         self.seen = False
         self.last_stamp = None
+        # Arming: the stamp from which another sensor's frames may show this one silent (its
+        # frames published before arming can still be on their way then, behind the other's).
+        self.watched_from = None
         self.last_frame_id = ''
         self.rx_time = None       # node clock at the newest frame (None: clock not started)
         self.rx_wall = None       # time.monotonic() at the newest frame
@@ -663,9 +672,13 @@ class DigitTracker(Node):
         """Return True when a frame stamped ``stamp`` is late enough after ``sensor``'s newest."""
         if stamp is None or sensor.last_stamp is None:
             return False
-        gap_ns = ((stamp.sec - sensor.last_stamp.sec) * 1_000_000_000
-                  + stamp.nanosec - sensor.last_stamp.nanosec)
-        return gap_ns * 1e-9 + 2.0 * self._check_period >= timeout - 1e-9
+
+        def ns(t):
+            return t.sec * 1_000_000_000 + t.nanosec
+        newest = ns(sensor.last_stamp)
+        if sensor.watched_from is not None:
+            newest = max(newest, ns(sensor.watched_from))
+        return (ns(stamp) - newest) * 1e-9 + 2.0 * self._check_period >= timeout - 1e-9
 
     def _on_silence_check_wall(self):
         wall = time.monotonic()
@@ -840,15 +853,31 @@ class DigitTracker(Node):
                 response.success = True
                 response.message = 'already armed'
                 return response
-            reason = self._arm_refusal()
-            if reason is None:
-                self._armed = True
-                self._arm_epoch += 1
-                for sensor in self._sensors.values():
-                    self._heartbeat(sensor.topic, sensor.last_stamp, True)
-                watched = [n for n, s in self._sensors.items() if s.tracker.neutral is not None]
-        if reason is not None:
-            return self._refuse(response, 'arm', reason)
+        # A sensor that has published but is late just now (a frame a little behind /clock on
+        # a loaded host) gets up to service_timeout to send one: refused at once, a trial
+        # would end on transport jitter. Unarmed, nothing waits for it meanwhile.
+        deadline = time.monotonic() + self._p['service_timeout']
+        while True:
+            with self._lock:
+                reason = self._arm_refusal()
+                if reason is None:
+                    self._armed = True
+                    self._arm_epoch += 1
+                    # Silence counts from now: frames published before the arming may still
+                    # be in flight (one 230 kB stream can lag the other by 100 ms on a loaded
+                    # host), and once armed the bridge steps no further until they are in.
+                    self._restart_silence_clocks()
+                    now = self.get_clock().now().to_msg()
+                    for sensor in self._sensors.values():
+                        sensor.watched_from = now
+                        self._heartbeat(sensor.topic, sensor.last_stamp, True)
+                    watched = [n for n, s in self._sensors.items()
+                               if s.tracker.neutral is not None]
+                    break
+                late = any(s.seen and s.silent for s in self._sensors.values())
+            if not late or time.monotonic() > deadline:
+                return self._refuse(response, 'arm', reason)
+            time.sleep(0.005)
         limit_m = self._p['deviation_threshold_m']
         response.success = True
         response.message = (
