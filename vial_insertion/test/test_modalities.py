@@ -13,7 +13,8 @@ from test_workflow import CONFIG, FakeCell, run, S, slot_xy
 from vial_insertion import modalities, workflow
 from vial_insertion.modalities.force import ForceModality
 from vial_insertion.modalities.tactile import TactileModality
-from vial_insertion.workflow import GRIPPER_CLOSE, GRIPPER_OPEN, MOVE_TRACKING
+from vial_insertion.workflow import (GRIPPER_CLOSE, GRIPPER_OPEN, MOVE_STOPPED, MOVE_TRACKING,
+                                     MOVE_UNREACHABLE)
 
 
 @pytest.fixture
@@ -175,20 +176,51 @@ def test_a_stop_without_an_event_is_assessed_like_a_contact():
     assert outcome.success and outcome.attempts == 4
 
 
-def test_a_guarded_descent_that_jams_is_an_error():
-    cell = FakeCell()
+def _ending_with(cell, error, message):
+    """Make the cell's guarded descents end with ``error`` where the move got to."""
     original = cell.move
 
-    def jam(target, speed, acceleration, guarded):
+    def move(target, speed, acceleration, guarded):
         outcome = original(target, speed, acceleration, guarded)
         if guarded:
-            cell.force_armed = False
-            return workflow.MoveOutcome(MOVE_TRACKING, outcome.final_pose, 'jammed')
+            cell.force_armed = cell.tactile_armed = False
+            return workflow.MoveOutcome(error, outcome.final_pose, message)
         return outcome
+    cell.move = move
 
-    cell.move = jam
+
+@pytest.mark.parametrize('modality', ['force', 'tactile'])
+def test_a_guarded_descent_blocked_inside_the_slot_is_assessed_and_released(modality):
+    # The arm held short of the target with the vial already in the slot (it rubs the wall):
+    # assessed like a stop, the placed test passes, released.
+    cell = FakeCell()
+    _ending_with(cell, MOVE_TRACKING, 'arm blocked 0.2 mm from its goal after 0.5 s')
+    outcome = run(cell, modality)
+    assert outcome.success and outcome.attempts == 1, outcome.message
+    assert outcome.released and 'arm blocked' in outcome.message
+
+
+def test_a_guarded_descent_blocked_on_the_rim_searches():
+    cell = FakeCell(detection_error=(0.003, 0.0))
+    original = cell.move
+
+    def move(target, speed, acceleration, guarded):
+        outcome = original(target, speed, acceleration, guarded)
+        if guarded and outcome.error == MOVE_STOPPED:
+            # The same rim stop, but the arm's own: blocked, no monitor's stop.
+            cell.moves[-1]['error'] = MOVE_TRACKING
+            return workflow.MoveOutcome(MOVE_TRACKING, outcome.final_pose, 'arm blocked')
+        return outcome
+    cell.move = move
     outcome = run(cell, 'force')
-    assert outcome.failure_reason == 'error' and 'tracking' in outcome.message
+    assert outcome.success and outcome.attempts == 4, outcome.message
+
+
+def test_a_guarded_descent_ending_unreachable_is_an_error():
+    cell = FakeCell()
+    _ending_with(cell, MOVE_UNREACHABLE, 'no IK solution')
+    outcome = run(cell, 'force')
+    assert outcome.failure_reason == 'error' and 'unreachable' in outcome.message
     assert cell.grasped
 
 

@@ -851,6 +851,11 @@ class Descent:
         """Return True when a stop (a monitor's, through ``/ur5/stop``) ended it."""
         return self.outcome.error == MOVE_STOPPED
 
+    @property
+    def blocked(self):
+        """Return True when the arm was held short of the target (``MOVE_TRACKING``)."""
+        return self.outcome.error == MOVE_TRACKING
+
 
 class _PortSearch:
     """The search's points from ``CellPort.plan_search``, one at a time (the planner node)."""

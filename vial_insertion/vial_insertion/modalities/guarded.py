@@ -15,10 +15,15 @@ written once, here, and each method supplies its monitors::
         stopped, placed test passes        -> release (the paper: "thus must be in the slot")
         stopped, placed test fails         -> on the rim: the search's next point
                                               (none left: 'search_exhausted', the vial kept)
-        ended otherwise (a jam)             -> 'error', the vial kept
+        blocked (the arm could not go on)   -> assessed as a stop
+        ended otherwise (unreachable, ...)  -> 'error', the vial kept
 
 A stop with no event at all (the arm was stopped by someone else) is assessed like a contact:
-either outcome of the placed test is safe (a release below the rack top, or a search).
+either outcome of the placed test is safe (a release below the rack top, or a search). So is
+a descent the arm could not finish (``MOVE_TRACKING``: blocked short of its goal, as the UR's
+own protective stop): measured in the DIGIT cell, a vial that went into the slot but rubs its
+wall at 10 N, too little to slip in the gel, held the arm 0.1 mm short of the descent target;
+it is inside the slot, and the placed test says so.
 
 The search (``InsertContext.new_search``) is the paper's envelope around ``r`` within the
 detection's bounds; every descent's point counts as tried. ``in_hand_offset`` is the hook for
@@ -94,7 +99,9 @@ class GuardedModality(Modality):
             ctx.phase(workflow.PHASE_ASSESS, 'reached the descent target: placed')
             return workflow.InsertOutcome(release=True,
                                           message='placed: nothing stopped the descent')
-        if not descent.stopped:
+        if descent.blocked:
+            reasons = f'{reasons}; arm blocked: {descent.outcome.message}'
+        elif not descent.stopped:
             name = workflow.MOVE_ERROR_NAMES.get(descent.outcome.error, descent.outcome.error)
             ctx.abort(workflow.FAILURE_ERROR, f'the guarded descent ended with {name}: '
                       f'{descent.outcome.message}')
