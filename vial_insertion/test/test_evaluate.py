@@ -357,8 +357,19 @@ def test_a_campaign_counts_a_trial_recorded_twice_once(tmp_path, capsys):
     (out / campaign.RESULTS_FILE).write_text(''.join(json.dumps(r) + '\n' for r in listed))
     assert campaign.report(out, runs_of=10) == 0
     printed = capsys.readouterr().out
-    assert 'visual trial of seed 2 left out (not a finished trial of the campaign)' in printed
+    assert 'bag: 1 visual trial(s) left out (seeds 2)' in printed
     assert '2 trials from 2 bag(s)' in printed
     table = (out / 'evaluation' / 'table.csv').read_text()
     visual = next(csv.DictReader(io.StringIO(table)))
     assert (visual['modality'], visual['trials'], visual['successes']) == ('visual', '2', '1')
+
+
+def test_modalities_keeps_only_those_trials(bag_a, tmp_path, capsys):
+    status = evaluate.main([bag_a, '--modalities', 'visual,tactile',
+                            '--output-dir', str(tmp_path / 'out')])
+    printed = capsys.readouterr().out
+    assert status == 0
+    assert 'run_a: 4 force trial(s) left out (seeds 1, 4, 6, 9)' in printed
+    assert '6 trials from 1 bag(s)' in printed
+    rows = list(csv.DictReader(io.StringIO((tmp_path / 'out' / 'table.csv').read_text())))
+    assert [r['modality'] for r in rows] == ['visual', 'tactile']

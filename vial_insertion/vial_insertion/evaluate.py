@@ -1,6 +1,6 @@
 """vial_evaluate: the paper's Table I and Figures 4 and 5 from recorded campaign bags.
 
-    vial_evaluate BAG... [--runs-of N] [--output-dir DIR] [--paper]
+    vial_evaluate BAG... [--runs-of N] [--output-dir DIR] [--paper] [--modalities A,B]
 
 Reads the ``/insertion/trial_result`` messages of every bag (``bagio.read_trial_results``)
 and, per modality (visual, force, tactile, force_tactile, then any other in the order seen):
@@ -32,9 +32,11 @@ of attempts: for k = 1..max, the share of a modality's trials that succeeded wit
 attempts) and fig5_attempt_distribution.png (successful placements by attempt number: the
 share of a modality's trials that succeeded at exactly attempt k, grouped bars; per modality
 the bars add up to its success rate). ``--paper`` adds the rows of Table I of the paper to the
-printed and Markdown tables. A bag that cannot be read, or bags that hold no trial result at
-all, are an error: ``vial_evaluate: <why>`` on stderr and exit status 2 (one empty campaign bag
-among others, from a run interrupted in its first trial, is skipped with a note).
+printed and Markdown tables. ``--modalities visual,force`` keeps only those modalities' trials
+(the others are left out with a note naming their seeds). A bag that cannot be read, or bags
+that hold no trial result at all, are an error: ``vial_evaluate: <why>`` on stderr and exit
+status 2 (one empty campaign bag among others, from a run interrupted in its first trial, is
+skipped with a note).
 """
 
 import argparse
@@ -374,6 +376,9 @@ def parse_args(argv=None):
                              '(default: ./evaluation)')
     parser.add_argument('--paper', action='store_true',
                         help='add the rows of Table I of the paper to the tables')
+    parser.add_argument('--modalities', metavar='A,B', type=lambda t: t.split(','),
+                        help='only the trials of these modalities (comma-separated); the '
+                             'others are left out with a note')
     parser.add_argument('--recover', action='store_true',
                         help='a bag whose recorder was killed (no metadata.yaml) is first '
                              'rebuilt as <bag>_recovered, up to its last finished trial')
@@ -414,12 +419,16 @@ def evaluate(bags, runs_of=None, output_dir='evaluation', paper=False, out=None,
         trials = bagio.read_trial_results(bag)
         if not trials:
             empty.append(str(bag))
+        dropped = []
         for trial in trials:
             if keep is None or keep(trial):
                 results.append(trial)
             else:
-                out.write(f"{bag}: {trial['modality']} trial of seed {trial['seed']} left out "
-                          '(not a finished trial of the campaign)\n')
+                dropped.append(trial)
+        for modality in sorted({t['modality'] for t in dropped}):
+            seeds = [t['seed'] for t in dropped if t['modality'] == modality]
+            out.write(f'{bag}: {len(seeds)} {modality} trial(s) left out (seeds '
+                      f'{", ".join(str(x) for x in seeds)})\n')
     if not results:
         raise bagio.BagError(f'{", ".join(empty)}: no trial results: '
                              f'{bagio.TRIAL_RESULT_TOPIC} holds no message')
@@ -449,7 +458,11 @@ def main(argv=None):
         return exit_.code if isinstance(exit_.code, int) else 2
     try:
         bags = recover_unclosed(args.bags) if args.recover else args.bags
-        evaluate(bags, args.runs_of, args.output_dir, args.paper)
+        keep = None
+        if args.modalities:
+            wanted = set(args.modalities)
+            keep = (lambda r: r['modality'] in wanted)
+        evaluate(bags, args.runs_of, args.output_dir, args.paper, keep=keep)
     except bagio.BagError as err:
         print(f'vial_evaluate: {err}', file=sys.stderr)
         return 2
