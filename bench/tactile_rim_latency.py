@@ -58,19 +58,27 @@ def main():
     print(f'deviation_threshold {thresholds[0]:g}, slip_threshold {thresholds[1]:g} '
           f'(normalised), grasp {1000 * raise_:g} mm above the nominal one, descent '
           f'{1000 * DESCENT_SPEED:g} mm/s, rim {1000 * OFFSET:g} mm off the slot centre')
-    worst = 0.0
+    pressed, inside = [], 0
     for seed in args.seeds:
         for axis, where in ((1, 'along the pad'), (0, 'along the grip axis')):
             for sign in (1, -1):
-                latency, turn = cellkit.rim_press_latency(cell, seed, axis, sign, thresholds,
-                                                          raise_, OFFSET, DESCENT_SPEED)
+                latency, turn, went_in = cellkit.rim_press_latency(
+                    cell, seed, axis, sign, thresholds, raise_, OFFSET, DESCENT_SPEED)
                 hits = [v for v in latency.values() if v is not None]
                 stop = min(hits) if hits else None
-                worst = math.inf if stop is None else max(worst, stop)
+                if went_in:
+                    inside += 1
+                else:
+                    pressed.append(math.inf if stop is None else stop)
                 print(f'seed {seed}, {where} {"+" if sign > 0 else "-"}: stop {_ms(stop)} '
                       f'(deviation {_ms(latency["deviation"])}, slip {_ms(latency["slip"])}); '
-                      f'the vial turned {math.degrees(turn):.2f} deg in the grasp', flush=True)
-    print(f'worst: {"never" if math.isinf(worst) else _ms(worst)}')
+                      f'the vial turned {math.degrees(turn):.2f} deg in the grasp'
+                      + ('; the lead-in guided it into the slot (no rim)' if went_in else ''),
+                      flush=True)
+    within = sum(1 for v in pressed if v <= 0.050)
+    print(f'on a rim: {within} of {len(pressed)} stopped within 50 ms, worst '
+          f'{_ms(None if math.isinf(max(pressed, default=0.0)) else max(pressed, default=0.0))}'
+          f'; {inside} went into the slot')
     cell.close()
 
 

@@ -131,7 +131,8 @@ def _move_watching(cell, position, speed, watch):
 
 
 def rim_press_latency(cell, seed, axis, sign, thresholds, raise_, offset, speed):
-    """Press the grasped vial onto a rim; return ({cue: latency s or None}, turn in rad).
+    """Press the grasped vial onto a rim; return ({cue: latency s or None}, turn in rad,
+    whether the vial ended below the rack top: the lead-in guided it into the slot).
 
     Grasped ``raise_`` above the nominal grasp, carried over the vacant slot nearest the rack
     centre, ``offset`` off its centre along tool ``axis`` (1: along the pad, 0: the grip
@@ -179,13 +180,15 @@ def rim_press_latency(cell, seed, axis, sign, thresholds, raise_, offset, speed)
                         abs(r.slip) > slip_limit:
                     events['slip'] = c.time
     _move_watching(cell, above - (0.0, 0.0, 0.014), speed, watch)
-    turn = cell.truth()['vial_tilt'] - tilt0
+    truth = cell.truth()
+    turn = truth['vial_tilt'] - tilt0
+    went_in = truth['vial_pose'][2, 3] < truth['rack_pose'][2, 3] - 0.002
     latency = {}
     for cue in ('deviation', 'slip'):
         hit = events[cue]
         latency[cue] = None if events['contact'] is None or hit is None else \
             hit - events['contact']
-    return latency, turn
+    return latency, turn, went_in
 
 
 @pytest.fixture(scope='module')
@@ -334,8 +337,9 @@ def test_a_rim_stops_the_tracker_within_50_ms_in_the_digit_grasp(cell, axis, sig
     # The vial slides up the gel (the rim holds it, the arm goes on down); in the DIGIT grasp
     # its top edge is inside the image, so the band's end shows the slide. Pushed along the
     # grip axis the vial does not turn, and the paper's deviation across the pad never moves.
-    latency, _ = rim_press_latency(cell, 4, axis, sign, default_thresholds(),
-                                   default_grasp_raise(), RIM_OFFSET, DESCENT_SPEED)
+    latency, _, went_in = rim_press_latency(cell, 4, axis, sign, default_thresholds(),
+                                            default_grasp_raise(), RIM_OFFSET, DESCENT_SPEED)
+    assert not went_in
     assert latency['slip'] is not None and latency['slip'] <= 0.050, latency
     if axis == 0:
         assert latency['deviation'] is None or latency['deviation'] > 0.050, latency
