@@ -49,15 +49,23 @@ def main():
     """Run every case and print a line each."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--seeds', type=int, nargs='+', default=[4, 5])
+    parser.add_argument('--shear-stiffness', type=float, default=None,
+                        help='N/m: gripper.fingertip_kinds.digit.shear_stiffness (default: '
+                             "the reference scenario's)")
     parser.add_argument('--grasp-raise', type=float, default=None,
                         help='m above the nominal grasp (default: tactile.grasp_raise)')
     args = parser.parse_args()
     thresholds = cellkit.default_thresholds()
     raise_ = cellkit.default_grasp_raise() if args.grasp_raise is None else args.grasp_raise
-    cell = Cell(load_scenario('reference', {'gripper.fingertips': 'digit'}), render=True)
+    overrides = {'gripper.fingertips': 'digit'}
+    if args.shear_stiffness is not None:
+        overrides['gripper.fingertip_kinds.digit.shear_stiffness'] = args.shear_stiffness
+    cell = Cell(load_scenario('reference', overrides), render=True)
+    shear = cell.scenario['gripper']['fingertip_kinds']['digit']['shear_stiffness']
     print(f'deviation_threshold {thresholds[0]:g}, slip_threshold {thresholds[1]:g} '
           f'(normalised), grasp {1000 * raise_:g} mm above the nominal one, descent '
-          f'{1000 * DESCENT_SPEED:g} mm/s, rim {1000 * OFFSET:g} mm off the slot centre')
+          f'{1000 * DESCENT_SPEED:g} mm/s, rim {1000 * OFFSET:g} mm off the slot centre, gel '
+          f'shear stiffness {shear:g} N/m')
     pressed, inside = [], 0
     for seed in args.seeds:
         for axis, where in ((1, 'along the pad'), (0, 'along the grip axis')):

@@ -346,6 +346,10 @@ def test_a_rim_stops_the_tracker_within_50_ms_in_the_digit_grasp(cell, axis, sig
 
 
 def test_at_rest_in_the_digit_grasp_neither_cue_moves(cell):
+    _neither_cue_moves_at_rest(cell)
+
+
+def _neither_cue_moves_at_rest(cell):
     # The stop's false-alarm side: held still over the rack, 0.5 s of frames.
     cell.reset(6)
     trackers = _trackers(cell)
@@ -364,3 +368,27 @@ def test_at_rest_in_the_digit_grasp_neither_cue_moves(cell):
         for name, result in _track(cell, trackers).items():
             assert abs(result.deviation) < deviation_limit / 2, name
             assert abs(result.slip) < slip_limit / 2, name
+
+
+# --- the gel's shear (gripper.fingertip_kinds.digit.shear_stiffness, off by default) ---------
+
+@pytest.fixture(scope='module')
+def sheared_cell():
+    c = Cell(load_scenario('reference', {
+        'gripper.fingertips': 'digit',
+        'gripper.fingertip_kinds.digit.shear_stiffness': 20000.0}), render=True)
+    yield c
+    c.close()
+
+
+def test_a_sheared_gel_shows_the_load_before_the_vial_slips(sheared_cell):
+    # Seed 7 along the pad: the vial rides the lead-in and does not slip for 50 ms; without
+    # shear the stop came at 64 ms (docs/benchmarks.md). The sheared gel shows the load at
+    # once (and, compliant, lets the lead-in guide the vial on into the slot).
+    latency, _, _ = rim_press_latency(sheared_cell, 7, 1, 1, default_thresholds(),
+                                      default_grasp_raise(), RIM_OFFSET, DESCENT_SPEED)
+    assert latency['slip'] is not None and latency['slip'] <= 0.050, latency
+
+
+def test_a_sheared_gel_at_rest_moves_neither_cue(sheared_cell):
+    _neither_cue_moves_at_rest(sheared_cell)

@@ -428,9 +428,20 @@ def _gripper(x, scenario, camera_extrinsic):
                f'mass="{_f(g["finger_mass"])}" diaginertia="2e-5 2e-5 5e-6"/>')
         x.line(f'<joint name="{side}_finger_joint" type="slide" axis="{_v((sign, 0, 0))}" '
                f'range="0 {_f(stroke_half)}" armature="0.01" damping="1" limited="true"/>')
+        shear = float(tip['shear_stiffness'])
+        if shear > 0.0:
+            # The gel's shear along the finger: the pad on a spring (the DIGIT camera stays in
+            # the finger, so a vial carried by the sheared gel moves in its image).
+            x.open(f'body name="{side}_gel"')
+            x.line('<inertial pos="0 0 0" mass="0.002" diaginertia="1e-7 1e-7 1e-7"/>')
+            x.line(f'<joint name="{side}_gel_shear" type="slide" axis="0 0 1" '
+                   f'stiffness="{_f(shear)}" damping="{_f(tip["shear_damping"])}" '
+                   'armature="0.01" range="-0.002 0.002" limited="true"/>')
         x.line(f'<geom class="pad" name="{side}_pad" type="box" '
                f'pos="{_v((sign * pad_t / 2.0, 0, 0))}" '
                f'size="{_v((pad_t / 2.0, pad_w / 2.0, pad_h / 2.0))}"/>')
+        if shear > 0.0:
+            x.close('body')
         # Backing plate behind the pad, then the finger link up into the housing. The link
         # starts above the pad's top edge: with the pad flush with a seated vial's top it
         # clears the neighbouring vials.

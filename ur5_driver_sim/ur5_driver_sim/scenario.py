@@ -120,6 +120,8 @@ _FINGERTIP_RANGES = {
     'solimp': (0.0, 10.0),
     'pad_size': (0.001, 0.1),
     'max_force': (20.0, 235.0),
+    'shear_stiffness': (0.0, 1e6),
+    'shear_damping': (0.0, 1e4),
     'rgba': (0.0, 1.0),
 }
 

@@ -79,6 +79,8 @@ gripper:
       # m; thickness (grip axis), width (the pad's horizontal axis), height (tool axis).
       # Menagerie pad boxes are 22 mm wide; 20 mm of height grips the vial above the rack top.
       max_force: 235.0            # N; the rubber tip takes the gripper's full force
+      shear_stiffness: 0.0        # N/m; 0: the pad is rigid along its face (a stiff rubber tip)
+      shear_damping: 0.0          # N s/m
       rgba: [0.15, 0.15, 0.15, 1.0]   # black rubber (appearance only)
     digit:
       # DIGIT (Lambeta et al., 2020): silicone gel over a camera; lower friction, compliant.
@@ -95,6 +97,15 @@ gripper:
       max_force: 40.0
       # N; the gel tip cannot take the 2F-85's full force (the paper: the DIGIT cannot grasp as
       # hard as the rubber); the cell clamps the finger force to this (estimate)
+      shear_stiffness: 0.0
+      # N/m; 0 = off (the gel rigid along its face, as measured in docs/results.md). Above 0
+      # the gel rides on a spring along the finger (tool z) under the load of what it holds,
+      # as an elastomer layer shears before it slips: a silicone gel of shear modulus
+      # 0.1-0.3 MPa (handbook range), 1.5-2 mm thick, over the band a vial presses gives 5-25
+      # kN/m (estimate). At 20000 every rim press of bench/tactile_rim_latency.py stopped
+      # within 24 ms (docs/benchmarks.md); not yet the default: the campaigns were measured
+      # without it
+      shear_damping: 20.0         # N s/m; about critical for the 12 g gel and armature (estimate)
       rgba: [0.75, 0.75, 0.8, 1.0]    # grey gel (appearance only)
 
 vial:
