@@ -103,8 +103,8 @@ gripper:
       # as an elastomer layer shears before it slips: a silicone gel of shear modulus
       # 0.1-0.3 MPa (handbook range), 1.5-2 mm thick, over the band a vial presses gives 5-25
       # kN/m (estimate). At 20000 every rim press of bench/tactile_rim_latency.py stopped
-      # within 24 ms (docs/benchmarks.md); not yet the default: the campaigns were measured
-      # without it
+      # within 24 ms, but tactile trials failed (stops at 20 N before the lead-in guides the
+      # vial in; the gel's travel fools the GRIP_z placed test): docs/benchmarks.md
       shear_damping: 20.0         # N s/m; about critical for the 12 g gel and armature (estimate)
       rgba: [0.75, 0.75, 0.8, 1.0]    # grey gel (appearance only)
 
