@@ -60,8 +60,9 @@ def _step(cell, seconds):
         cell.control_step()
 
 
-def _move(cell, position, rotation=None, speed=0.1, settle=0.1):
-    """Move the TCP along a line to ``position``, turning it to ``rotation`` on the way."""
+def _move(cell, position, rotation=None, speed=0.1, settle=0.1, watch=None):
+    """Move the TCP along a line to ``position``, turning it to ``rotation`` on the way;
+    ``watch(cell)`` after every control tick of the line, when given."""
     start = cell.tcp_pose()
     p0, p1 = start[:3, 3].copy(), np.asarray(position, dtype=float)
     R1 = start[:3, :3] if rotation is None else np.asarray(rotation, dtype=float)
@@ -79,6 +80,8 @@ def _move(cell, position, rotation=None, speed=0.1, settle=0.1):
         assert q is not None, f'unreachable {T[:3, 3]}'
         cell.set_joint_targets(q)
         cell.control_step()
+        if watch is not None:
+            watch(cell)
     _step(cell, settle)
 
 
@@ -112,22 +115,6 @@ def _trackers(cell, count=5):
 def _track(cell, trackers):
     frames = cell.render_digits()
     return {name: trackers[name].process(frames[name]) for name in SENSORS}
-
-
-def _move_watching(cell, position, speed, watch):
-    """Move the TCP straight to ``position`` (orientation kept), calling watch() each tick."""
-    start = cell.tcp_pose()
-    p0, p1 = start[:3, 3].copy(), np.asarray(position, dtype=float)
-    steps = max(10, int(math.ceil(np.linalg.norm(p1 - p0) / speed / cell.control_dt)))
-    q = cell.joint_targets()
-    tool = cell.tool_transform()
-    for k in range(1, steps + 1):
-        T = start.copy()
-        T[:3, 3] = p0 + (p1 - p0) * k / steps
-        q = kinematics.inverse_nearest(T, q, tool)
-        cell.set_joint_targets(q)
-        cell.control_step()
-        watch(cell)
 
 
 def rim_press_latency(cell, seed, axis, sign, thresholds, raise_, offset, speed):
@@ -179,7 +166,7 @@ def rim_press_latency(cell, seed, axis, sign, thresholds, raise_, offset, speed)
                 if events['slip'] is None and slip_limit > 0.0 and r.slip is not None and \
                         abs(r.slip) > slip_limit:
                     events['slip'] = c.time
-    _move_watching(cell, above - (0.0, 0.0, 0.014), speed, watch)
+    _move(cell, above - (0.0, 0.0, 0.014), speed=speed, settle=0.0, watch=watch)
     truth = cell.truth()
     turn = truth['vial_tilt'] - tilt0
     went_in = truth['vial_pose'][2, 3] < truth['rack_pose'][2, 3] - 0.002

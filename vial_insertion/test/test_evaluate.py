@@ -373,3 +373,15 @@ def test_modalities_keeps_only_those_trials(bag_a, tmp_path, capsys):
     assert '6 trials from 1 bag(s)' in printed
     rows = list(csv.DictReader(io.StringIO((tmp_path / 'out' / 'table.csv').read_text())))
     assert [r['modality'] for r in rows] == ['visual', 'tactile']
+
+
+@pytest.mark.parametrize('names, message', [
+    ('', 'none empty'),
+    ('visual,', 'none empty'),
+    ('visual,tacitle', 'no trial of tacitle in the bags'),
+    ('gecko', 'every trial result of the bags was left out'),
+])
+def test_bad_modalities_are_refused(bag_a, tmp_path, capsys, names, message):
+    status = evaluate.main([bag_a, '--modalities', names, '--output-dir', str(tmp_path / 'o')])
+    assert status == 2
+    assert message in capsys.readouterr().err

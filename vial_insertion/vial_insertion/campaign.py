@@ -183,6 +183,8 @@ class RecorderProcess:
                '-p', f'expect:={expect}']
         self.log = open(log_path, 'w')
         self.bag = bag
+        self._recorded = None     # trial results on disk, from /vial_recorder/trial_results
+        self._recorded_changed = threading.Condition()
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self.log,
                                      stderr=subprocess.STDOUT, start_new_session=True,
                                      preexec_fn=parent_death_signal(signal.SIGINT),
@@ -228,8 +230,6 @@ class RecorderProcess:
         from std_msgs.msg import UInt32
         latched = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
                              durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
-        self._recorded = None
-        self._recorded_changed = threading.Condition()
 
         def on_count(msg):
             with self._recorded_changed:

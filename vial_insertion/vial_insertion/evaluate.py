@@ -415,6 +415,7 @@ def evaluate(bags, runs_of=None, output_dir='evaluation', paper=False, out=None,
     out = out or sys.stdout
     results = []
     empty = []
+    dropped_any = False
     for bag in bags:
         trials = bagio.read_trial_results(bag)
         if not trials:
@@ -425,10 +426,14 @@ def evaluate(bags, runs_of=None, output_dir='evaluation', paper=False, out=None,
                 results.append(trial)
             else:
                 dropped.append(trial)
+        dropped_any = dropped_any or bool(dropped)
         for modality in sorted({t['modality'] for t in dropped}):
             seeds = [t['seed'] for t in dropped if t['modality'] == modality]
             out.write(f'{bag}: {len(seeds)} {modality} trial(s) left out (seeds '
                       f'{", ".join(str(x) for x in seeds)})\n')
+    if not results and dropped_any:
+        raise bagio.BagError('every trial result of the bags was left out: none is of the '
+                             'modalities asked for')
     if not results:
         raise bagio.BagError(f'{", ".join(empty)}: no trial results: '
                              f'{bagio.TRIAL_RESULT_TOPIC} holds no message')
@@ -459,16 +464,27 @@ def main(argv=None):
     try:
         bags = recover_unclosed(args.bags) if args.recover else args.bags
         keep = None
-        if args.modalities:
+        if args.modalities is not None:
             wanted = set(args.modalities)
+            if not args.modalities or '' in wanted:
+                print(f'vial_evaluate: --modalities {",".join(args.modalities)!r}: a '
+                      'comma-separated list of modality names, none empty', file=sys.stderr)
+                return 2
             keep = (lambda r: r['modality'] in wanted)
-        evaluate(bags, args.runs_of, args.output_dir, args.paper, keep=keep)
+        rows = evaluate(bags, args.runs_of, args.output_dir, args.paper, keep=keep)
     except bagio.BagError as err:
         print(f'vial_evaluate: {err}', file=sys.stderr)
         return 2
     except OSError as err:
         print(f'vial_evaluate: cannot write the outputs: {err}', file=sys.stderr)
         return 2
+    if keep is not None:
+        missing = sorted(wanted - {row['modality'] for row in rows})
+        if missing:
+            # A misspelt name would otherwise just shorten the table.
+            print(f'vial_evaluate: --modalities: no trial of {", ".join(missing)} in the '
+                  'bags', file=sys.stderr)
+            return 2
     return 0
 
 

@@ -557,6 +557,10 @@ def test_a_vial_sliding_along_its_axis_stops_on_the_slip(nodes, harness, tmp_pat
     assert event.deviation_ratio == pytest.approx(8.0 / 319.0, abs=2.0 / 319.0)
     assert event.threshold_ratio == pytest.approx(0.01)
     assert len(stop.calls) == 1
+    # Still slid: arming again would stop the arm on its first frame, so it is refused.
+    reply = harness.call('arm', data=True)
+    assert not reply.success and 'has slipped since its neutral position' in reply.message, \
+        reply.message
 
 
 def test_arming_waits_for_a_late_sensor_and_refuses_a_silent_one(

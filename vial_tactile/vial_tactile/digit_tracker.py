@@ -833,6 +833,12 @@ class DigitTracker(Node):
             if deviation is None or abs(deviation) > self._p['deviation_threshold']:
                 return (f'{sensor.name} is not at its neutral position now (deviation '
                         f'{deviation}): call ~/set_neutral again')
+            slip = last.slip
+            limit = self._p['slip_threshold']
+            if limit > 0.0 and slip is not None and abs(slip) > limit:
+                # Armed now, the first frame would stop the arm before it moved.
+                return (f'{sensor.name} has slipped since its neutral position (slip '
+                        f'{slip:+.4f}): call ~/set_neutral again')
         return None
 
     def _on_arm(self, request, response):

@@ -376,13 +376,13 @@ def region_ends(region, height, margin=1):
     within ``margin`` rows of the image's top (row 0) or bottom (row ``height - 1``) is cut by
     the border, not an end of the contact, and is None.
     """
-    ys = region.polygon[:, 1]
-    top, bottom = float(ys.min()), float(ys.max())
+    top, bottom = _extremes(region)
     return (top if top > margin else None,
             bottom if bottom < height - 1 - margin else None)
 
 
 def _extremes(region):
+    """(smallest, largest) y of a region's polygon."""
     ys = region.polygon[:, 1]
     return float(ys.min()), float(ys.max())
 
