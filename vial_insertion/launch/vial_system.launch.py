@@ -53,6 +53,18 @@ def generate_launch_description():
             'use_sim_time', choices=['true', 'false'],
             default_value=PythonExpression(["'true' if '", backend, "' == 'mujoco' else 'false'"]),
             description='every node on /clock (default: true with the mujoco backend)'),
+        DeclareLaunchArgument(
+            # As vial_system: the simulated DIGITs come calibrated (vial_calibrate_tactile
+            # measured the shipped file); a real cell needs its own.
+            'tactile_calibration',
+            default_value=PythonExpression([
+                "'", os.path.join(get_package_share_directory('vial_tactile'), 'config',
+                                  'digit_calibration_sim.yaml'),
+                "' if '", backend,
+                "' == 'mujoco' else '~/.ros/vial_tactile/digit_calibration.yaml'"]),
+            description="digit_tracker's calibration_file (default: the simulated DIGITs' "
+                        'shipped calibration with the mujoco backend, ~/.ros/vial_tactile/'
+                        'digit_calibration.yaml otherwise)'),
     ]
     bridge = Node(
         package='ur5_driver_sim', executable='ur5_bridge', name='ur5_bridge', output='screen',
@@ -79,7 +91,12 @@ def generate_launch_description():
         profile,
         bridge,
         node('vial_perception', 'rack_detector'),
-        node('vial_tactile', 'digit_tracker',
+        Node(package='vial_tactile', executable='digit_tracker', name='digit_tracker',
+             output='screen', parameters=[
+                 _params_file('vial_tactile', 'digit_tracker'),
+                 {'use_sim_time': use_sim_time,
+                  'calibration_file': ParameterValue(LaunchConfiguration('tactile_calibration'),
+                                                     value_type=str)}],
              condition=IfCondition(PythonExpression(["'", fingertips, "' == 'digit'"]))),
         node('vial_insertion', 'force_monitor'),
         node('vial_insertion', 'search_planner'),

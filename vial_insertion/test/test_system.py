@@ -92,3 +92,15 @@ def test_system_up_refuses_a_second_and_stops_without_orphans(tmp_path, ros_clie
         assert wait_gone(pids.values()) == [], vs.output
     finally:
         vs.kill()
+
+
+def test_the_simulated_digit_tracker_loads_the_shipped_calibration():
+    command = System(fingertips='digit').command('digit_tracker')
+    (value,) = [a for a in command if a.startswith('calibration_file:=')]
+    path = pathlib.Path(value.split(':=', 1)[1])
+    assert path.name == 'digit_calibration_sim.yaml' and path.is_file()
+    # A file of one's own is the tracker's instead (vial_calibrate_tactile names its own).
+    command = System(fingertips='digit', params={
+        'digit_tracker': {'calibration_file': '/tmp/mine.yaml'}}).command('digit_tracker')
+    assert [a for a in command if a.startswith('calibration_file:=')] == \
+        ['calibration_file:=/tmp/mine.yaml']

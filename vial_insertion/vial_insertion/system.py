@@ -74,6 +74,10 @@ NODES = collections.OrderedDict([
                               ('/trigger_insertion',), ('/insert_vial',))),
 ])
 SIM_ONLY_SERVICES = ('/sim/reset',)
+# In vial_tactile's share/config: the calibration of the simulated DIGITs that digit_tracker
+# loads with the mujoco backend (params={'digit_tracker': {'calibration_file': ...}} for
+# another; vial_calibrate_tactile always names its own file, so it never rewrites this one).
+SIM_TACTILE_CALIBRATION = 'digit_calibration_sim.yaml'
 ACTION_SERVICES = ('_action/send_goal', '_action/get_result', '_action/cancel_goal')
 LOG_TAIL_LINES = 25
 CONFLICT_SETTLE = 0.5   # [s] discovery after the first sign of another system, for the message
@@ -220,6 +224,11 @@ class System:
             values['scene.' + FINGERTIPS_KEY] = self.fingertips
             for key, value in self.overrides.items():
                 values['scene.' + key] = value
+        if name == 'digit_tracker' and self.backend == 'mujoco':
+            # The simulated DIGITs come calibrated: vial_calibrate_tactile measured this file
+            # on the simulated cell (its header says when and how well).
+            values['calibration_file'] = str(pathlib.Path(share) / 'config' /
+                                             SIM_TACTILE_CALIBRATION)
         values.update(self.params.get(name, {}))
         cmd = [str(executable), '--ros-args', '--params-file', str(params_file)]
         for key, value in values.items():

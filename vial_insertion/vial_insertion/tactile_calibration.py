@@ -48,6 +48,7 @@ DEFAULT_VERIFY_MM = (-6.0, -3.0, 0.0, 3.0, 6.0)
 SCENARIO = 'tactile_calibration'
 SETTLE = 0.3            # [s] at rest after the close, before a sample: the gel settles
 POSITION_TOLERANCE = 0.0005   # [m] the bar for a calibrated position
+DEFAULT_FILE = '~/.ros/vial_tactile/digit_calibration.yaml'   # digit_tracker.yaml's default
 
 
 class CalibrationError(RuntimeError):
@@ -292,9 +293,11 @@ def _parser():
     parser.add_argument('--verify', default=','.join(f'{d:g}' for d in DEFAULT_VERIFY_MM),
                         help='offsets [mm] grasped after the fit and compared with the truth '
                              '(empty: none)')
-    parser.add_argument('--file', default=None,
-                        help="the calibration file the tracker writes (default: its "
-                             "calibration_file parameter, ~/.ros/vial_tactile/...)")
+    parser.add_argument('--file', default=DEFAULT_FILE,
+                        help='the calibration file the tracker writes (default: %(default)s, '
+                             "digit_tracker's own default; vial_system's simulated cell loads "
+                             "the shipped vial_tactile/config/digit_calibration_sim.yaml unless "
+                             'told --param digit_tracker:calibration_file=...)')
     parser.add_argument('--scenario', default=SCENARIO,
                         help='scenario of the cell brought up (default: the calibration jig)')
     parser.add_argument('--no-system', action='store_true',
@@ -320,8 +323,9 @@ def main(argv=None):
     from vial_common.executors import QueueAwareExecutor
     from vial_insertion.ros_port import RosCellPort
     from vial_insertion.system import System, SystemStartError
-    params = {'digit_tracker': {'calibration_file': str(pathlib.Path(args.file).absolute())}} \
-        if args.file else {}
+    # Always named, so that the simulated cell's shipped calibration is never rewritten.
+    params = {'digit_tracker': {'calibration_file': str(
+        pathlib.Path(args.file).expanduser().absolute())}}
     system = contextlib.nullcontext() if args.no_system else System(
         fingertips='digit', scenario=args.scenario, params=params, log_dir=args.log_dir,
         real_time_factor=1.0)

@@ -1,6 +1,7 @@
 """Tactile-physical calibration: ordinary least squares, its refusals and its YAML file."""
 
 import math
+import pathlib
 
 import numpy as np
 import pytest
@@ -130,3 +131,13 @@ def test_missing_file(tmp_path):
     path = tmp_path / 'absent.yaml'
     with pytest.raises(CalibrationError, match='absent.yaml'):
         load(path)
+
+
+def test_the_shipped_simulated_digit_calibration_meets_the_bar():
+    # vial_tactile/config/digit_calibration_sim.yaml, measured by vial_calibrate_tactile on
+    # the simulated cell: the issue's R-squared bar, and the pad's centre near the image's.
+    path = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'digit_calibration_sim.yaml'
+    cal = load(str(path))
+    assert cal.r_squared >= 0.98 and cal.sensor == 'left'
+    assert abs(cal.to_physical(0.5)) < 0.001
+    assert max(abs(r) for r in cal.residuals) < 0.0005
