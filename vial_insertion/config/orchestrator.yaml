@@ -54,6 +54,10 @@ orchestrator:
       # BEYOND THE PAPER: the DIGIT modalities grasp the vial 6 mm higher (TCP 4 mm below its
       # top, V_h 41 mm): the top edge then lies 3.5 mm inside the sensor's 15 mm tall image, so
       # a vial pushed up the gel by a rim shows the slide (digit_tracker slip_threshold)
+      in_hand_correction: true
+      # the paper: at rest above each point the vial's place along the pad, through the
+      # tactile calibration, moves the TCP so that the vial's axis lands on the point
+      max_in_hand_offset: 0.008           # a larger tracked offset ends the trial (error)
     visual:
       close_up_distance: 0.20             # camera height over r_z for the second image
       camera_offset: [0.0, -0.09, -0.11]

@@ -12,7 +12,6 @@ import pytest
 from test_workflow import CONFIG, FakeCell, run, S, slot_xy
 from vial_insertion import modalities, workflow
 from vial_insertion.modalities.force import ForceModality
-from vial_insertion.modalities.tactile import TactileModality
 from vial_insertion.workflow import (GRIPPER_CLOSE, GRIPPER_OPEN, MOVE_STOPPED, MOVE_TRACKING,
                                      MOVE_UNREACHABLE)
 
@@ -266,27 +265,70 @@ def test_tactile_takes_the_neutral_again_before_every_descent():
     assert {m['speed'] for m in guarded} == {CONFIG.descent_speed}
 
 
-def test_tactile_in_hand_correction_is_a_hook(scratch_registry):
-    offset = (0.003, 0.0)   # the vial sits 3 mm off the TCP axis in the grasp
+UNCORRECTED = dataclasses.replace(CONFIG, tactile_in_hand_correction=False)
 
-    cell = FakeCell(grasp_offset=offset)
-    uncorrected = run(cell, 'tactile')
+
+@pytest.mark.parametrize('modality', ['tactile', 'force_tactile'])
+def test_the_in_hand_correction_puts_the_vial_axis_on_the_point(modality):
+    offset = (0.003, 0.0)   # the vial sits 3 mm off the TCP along the pads (TCP y = base x)
+    uncorrected = run(FakeCell(grasp_offset=offset), modality, UNCORRECTED)
     assert uncorrected.success and uncorrected.attempts > 1
 
-    @modalities.register
-    class CorrectedTactile(TactileModality):
-        name = 'tactile_corrected'
-
-        def in_hand_offset(self, ctx):
-            return offset
-
     cell = FakeCell(grasp_offset=offset)
-    corrected = run(cell, 'tactile_corrected')
+    corrected = run(cell, modality)
     assert corrected.success and corrected.first_time_success
     (descent,) = [m for m in cell.moves if m['guarded']]
     target = np.array(slot_xy(cell, 5))
     assert np.allclose(descent['target'][:2, 3], target - offset)
     assert np.allclose(corrected.descent_points, [target])
+    # Measured at rest above the point (after the move there), before the neutral and arming.
+    names = _names(cell)
+    first = names.index('tactile_position')
+    assert names[first + 1:].index('arm_tactile') >= 0
+    assert cell.feedbacks and any('in-hand correction: the vial 3.00 mm off the TCP' in m
+                                  for _, _, m in cell.feedbacks)
+
+
+def test_the_in_hand_correction_follows_a_vial_that_moved_in_the_grasp():
+    # A rim hit turned the vial in the gel: the next point is corrected by the new offset.
+    cell = FakeCell(grasp_offset=(0.0015, 0.0), detection_error=(0.003, 0.0))
+    original = cell.move
+
+    def move(target, speed, acceleration, guarded):
+        outcome = original(target, speed, acceleration, guarded)
+        if guarded and cell.descents == 1:
+            cell.grasp_offset = np.array((-0.002, 0.0))
+        return outcome
+
+    cell.move = move
+    outcome = run(cell, 'tactile')
+    assert outcome.success
+    guarded = [m['target'][:2, 3] for m in cell.moves if m['guarded']]
+    points = np.array(outcome.descent_points)
+    assert np.allclose(guarded[0], points[0] - (0.0015, 0.0))
+    for tcp, point in zip(guarded[1:], points[1:]):
+        assert np.allclose(tcp, point - (-0.002, 0.0))
+
+
+def test_an_uncalibrated_tracker_ends_the_trial_before_a_descent():
+    cell = FakeCell(grasp_offset=(0.001, 0.0), tactile_calibrated=False)
+    outcome = run(cell, 'tactile')
+    assert outcome.failure_reason == 'error' and outcome.attempts == 0
+    assert 'not calibrated' in outcome.message and 'in_hand_correction' in outcome.message
+    assert outcome.vial_held
+    # Turned off, the same cell is not asked for a position.
+    cell = FakeCell(grasp_offset=(0.001, 0.0), tactile_calibrated=False)
+    assert run(cell, 'tactile', UNCORRECTED).success
+    assert 'tactile_position' not in _names(cell)
+
+
+def test_an_in_hand_offset_past_the_limit_is_refused_not_moved_to():
+    cell = FakeCell(grasp_offset=(0.009, 0.0))
+    outcome = run(cell, 'tactile')
+    assert outcome.failure_reason == 'error' and outcome.attempts == 0
+    assert 'beyond tactile.max_in_hand_offset' in outcome.message and outcome.vial_held
+    # No horizontal move was made for it: the last move over the rack went above the target.
+    assert not [m for m in cell.moves if m['guarded']]
 
 
 def test_a_refused_tactile_reference_is_an_error_before_the_pick():

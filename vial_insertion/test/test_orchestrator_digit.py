@@ -5,6 +5,7 @@ systems on one ROS domain are refused. See test_orchestrator.py for what is chec
 """
 
 import math
+import pathlib
 import time
 
 import pytest
@@ -51,3 +52,12 @@ def test_tactile_and_force_tactile_trials_are_judged_as_the_truth_says(
     assert 'reference' in names and 'neutral' in names
     result, names = run_and_check(cell, 'force_tactile')
     assert 'zero' in names and 'neutral' in names
+    # The simulated DIGITs come calibrated, and both methods corrected every descent for
+    # where the vial sat in the grasp (the paper's in-hand correction).
+    tracker = pathlib.Path(digit_system.log_path('digit_tracker')).read_text()
+    assert "loaded calibration of 'left' from" in tracker and \
+        'digit_calibration_sim.yaml' in tracker, tracker[-2000:]
+    log = pathlib.Path(digit_system.log_path('orchestrator')).read_text()
+    for modality in ('tactile', 'force_tactile'):
+        assert f'[{modality}] approach (attempts 0): in-hand correction: the vial' in log, \
+            log[-3000:]

@@ -45,7 +45,7 @@ class FakeCell:
                  with_truth=True, with_width=True, vial_at_pickup=True, detect_fail=False,
                  no_target=False, refine_fail=False, detect_timeout=False, drop_on_move=None,
                  cancel_on_move=None, cancel_on_phase=None, fault_on_descent=None,
-                 no_monitor=False, overshoot=0.0, tips_in=False):
+                 no_monitor=False, overshoot=0.0, tips_in=False, tactile_calibrated=True):
         self.config = config
         # A vial let go on the rim tips into the slot it overhangs (a pushed, released vial).
         self.tips_in = tips_in
@@ -63,6 +63,7 @@ class FakeCell:
         self.refine_error = refine_error
         self.refine_slot = target_slot if refine_slot is None else refine_slot
         self.grasp_offset = np.array(grasp_offset, dtype=float)
+        self.tactile_calibrated = tactile_calibrated
         self.bounds = bounds
         self.overtravel = overtravel
         self.with_truth, self.with_width = with_truth, with_width
@@ -350,6 +351,16 @@ class FakeCell:
             return workflow.ServiceOutcome(False, 'no contact')
         self.neutral = True
         return workflow.ServiceOutcome(True)
+
+    def tactile_position(self):
+        """The vial's offset along the pads' horizontal axis (the TCP's y), as calibrated."""
+        self.calls.append(('tactile_position', self.t))
+        if not (self.reference and self.grasped):
+            self.violations.append('tactile position without reference or vial')
+            raise workflow.PortError('no contact')
+        if not self.tactile_calibrated:
+            raise workflow.PortError('left not calibrated: run vial_calibrate_tactile')
+        return float(np.dot(self.grasp_offset, self.T[:2, 1]))
 
     def arm_tactile(self):
         self.calls.append(('arm_tactile', self.t))

@@ -7,7 +7,8 @@
 - sensing: ``/rack_detector/detect``, ``/search_planner/plan``;
 - monitors: ``/force_monitor/arm`` (SetBool; arming zeroes on the monitor's FIFO) and its
   events on ``/force_monitor/contact``; ``/digit_tracker/{capture_reference,set_neutral,arm}``
-  and the tracker's stop events on ``/digit_tracker/contact``;
+  and the tracker's stop events on ``/digit_tracker/contact``; the vial's calibrated in-hand
+  position from ``/tactile/contact`` (``tactile_position``);
 - truth: ``/sim/truth`` (simulation only; ``truth()`` is None when ``use_truth`` is off);
 - time: the node clock (``/clock`` with ``use_sim_time``).
 
@@ -24,6 +25,8 @@ answers ``force_event()`` / ``tactile_event()`` with None (a stop nobody explain
 like a contact by the workflow).
 """
 
+import collections
+import math
 import threading
 import time
 
@@ -36,7 +39,7 @@ from geometry_msgs.msg import Point, Pose, PoseStamped
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from vial_msgs.action import MoveLinear
-from vial_msgs.msg import ContactEvent, SceneTruth
+from vial_msgs.msg import ContactEvent, SceneTruth, TactileContact
 from vial_msgs.srv import DetectRack, Gripper, PlanSearch
 
 from ur5_driver_sim import transforms
@@ -58,6 +61,7 @@ TACTILE_SERVICES = ('/digit_tracker/capture_reference', '/digit_tracker/set_neut
                     '/digit_tracker/arm')
 PLANNER_SERVICES = ('/search_planner/plan',)
 MOVE_ACTION = '/ur5/move_linear'
+CONTACT_HISTORY = 64        # /tactile/contact messages kept (both sensors, about 0.5 s at 60 Hz)
 
 
 def seconds_of(stamp):
@@ -155,6 +159,11 @@ class RosCellPort:
         node.create_subscription(ContactEvent, '/digit_tracker/contact',
                                  lambda m: self._on_event('tactile', m), events,
                                  callback_group=group)
+        # The newest frames' contacts, for tactile_position (only the DIGIT system has them).
+        self._contacts = collections.deque(maxlen=CONTACT_HISTORY)
+        node.create_subscription(TactileContact, '/tactile/contact', self._on_contact,
+                                 QoSProfile(depth=20, reliability=QoSReliabilityPolicy.RELIABLE),
+                                 callback_group=group)
 
     # Graph state -----------------------------------------------------------------------
 
@@ -195,6 +204,11 @@ class RosCellPort:
     def _on_event(self, monitor, msg):
         with self._cond:
             self._events[monitor].items.append(msg)
+            self._cond.notify_all()
+
+    def _on_contact(self, msg):
+        with self._cond:
+            self._contacts.append(msg)
             self._cond.notify_all()
 
     def _fresh(self, key, what):
@@ -378,6 +392,38 @@ class RosCellPort:
         """Take the neutral contact position."""
         response = self._call('/digit_tracker/set_neutral', Trigger.Request())
         return workflow.ServiceOutcome(success=response.success, message=response.message)
+
+    def tactile_position(self, frames=3):
+        """Return the vial's in-hand position along the pad (m), through the calibration.
+
+        The mean ``position`` of the next ``frames`` frames (stamped at or after the node clock
+        of the call) of a calibrated sensor in contact, on ``/tactile/contact``. PortError when
+        frames come and none of them is calibrated and in contact (the reason is the tracker's
+        own), PortTimeout when none come within ``service_timeout``.
+        """
+        since = self.now() - 1e-9
+        deadline = time.monotonic() + self._service_timeout
+        with self._cond:
+            while True:
+                fresh = [m for m in self._contacts if seconds_of(m.header.stamp) >= since]
+                usable = [m for m in fresh if m.status == TactileContact.STATUS_OK
+                          and m.in_contact and m.calibrated and math.isfinite(m.position)]
+                if len(usable) >= frames:
+                    usable = usable[:frames]
+                    return sum(m.position for m in usable) / len(usable)
+                if len(fresh) >= 4 * frames and not usable:
+                    last = fresh[-1]
+                    why = last.message or ('not calibrated: run vial_calibrate_tactile'
+                                           if not last.calibrated else 'no contact')
+                    raise workflow.PortError(
+                        f'no calibrated in-hand position on /tactile/contact: {last.sensor} '
+                        f'{why}')
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    raise workflow.PortTimeout(
+                        f'no /tactile/contact frame in contact newer than t = {since:.3f} s '
+                        f'within {self._service_timeout:g} s')
+                self._cond.wait(min(left, 0.05))
 
     def _event(self, monitor):
         events = self._events[monitor]

@@ -350,6 +350,14 @@ class CellPort(typing.Protocol):
     def tactile_neutral(self) -> ServiceOutcome:
         """Take the neutral contact position of the vial in the grasp."""
 
+    def tactile_position(self) -> float:
+        """Return the vial's in-hand position along the pad (m) through the calibration.
+
+        The vial's axis sits that far along the pads' horizontal axis (the TCP's y axis) from
+        the TCP, from the next tactile frames. PortError when the tracker has no calibration
+        or no contact, PortTimeout when no frame comes.
+        """
+
     def arm_tactile(self) -> ServiceOutcome:
         """Arm the tactile stop."""
 
@@ -525,6 +533,8 @@ CONFIG_KEYS = {
                                    lambda v, k: _positive(v, k, MAX_ACCELERATION)),
     'force.settle_time': ('force_settle_time', _positive),
     'tactile.grasp_raise': ('tactile_grasp_raise', _non_negative),
+    'tactile.in_hand_correction': ('tactile_in_hand_correction', _boolean),
+    'tactile.max_in_hand_offset': ('tactile_max_in_hand_offset', _positive),
     'visual.close_up_distance': ('close_up_distance', _positive),
     'visual.camera_offset': ('camera_offset', lambda v, k: _vector(v, k, 3)),
     'search.spacing': ('search_spacing', _positive),
@@ -568,6 +578,12 @@ class TrialConfig:
         release_width: opening that releases the vial (m): wider than the vial, narrow enough
             for the fingers to miss the vials in neighbouring slots.
         drop_tolerance: the fingers closing this far past the grasp width is a drop (m).
+        tactile_grasp_raise: BEYOND THE PAPER: how much higher the DIGIT modalities grasp (m).
+        tactile_in_hand_correction: the paper's in-hand correction of the DIGIT modalities: the
+            TCP goes where the vial's axis, tracked through the tactile calibration, lands on
+            the point (``CellPort.tactile_position``); false: the TCP goes to the point.
+        tactile_max_in_hand_offset: a tracked in-hand offset beyond this (m) is refused (a bad
+            calibration or a vial off the gel): the trial ends with an error, the vial kept.
         close_up_distance: the visual baseline's camera height above ``r_z`` for its second
             image (m).
         camera_offset: the camera's optical centre in the TCP frame (m), the nominal hand-eye
@@ -605,6 +621,8 @@ class TrialConfig:
     release_width: float = 0.022
     drop_tolerance: float = 0.002
     tactile_grasp_raise: float = 0.006
+    tactile_in_hand_correction: bool = True
+    tactile_max_in_hand_offset: float = 0.008
     close_up_distance: float = 0.20
     camera_offset: tuple = (0.0, -0.09, -0.11)
     search_spacing: float = PAPER_SPACING

@@ -1,7 +1,8 @@
 """Both stop signals at once: BEYOND THE PAPER (its proposed future work).
 
 The tactile set-up (references before the pick, neutral after the grasp and before every later
-descent) and the force zeroing at rest both run before each descent; both monitors are armed,
+descent, the in-hand correction above every point) and the force zeroing at rest both run
+before each descent; both monitors are armed,
 and whichever sees the contact first stops the arm. The descent uses the force method's lower
 acceleration, as the force monitor is watching it. The assessment and the search are
 ``guarded``'s, unchanged. (A later issue deepens the fusion; this is the plain union.)
@@ -18,6 +19,7 @@ class ForceTactileModality(GuardedModality):
 
     name = 'force_tactile'
     fingertips = 'digit'
+    offset = (0.0, 0.0)     # the last in-hand offset measured (dx, dy) in base_link [m]
 
     def before_pick(self, ctx):
         """Capture the tactile reference images with the gripper open."""
@@ -26,6 +28,11 @@ class ForceTactileModality(GuardedModality):
     def after_grasp(self, ctx):
         """Take the tactile neutral position before the vial moves."""
         tactile.set_neutral(ctx)
+
+    def place_above(self, ctx, point):
+        """Bring the vial's axis above the point (the tactile in-hand correction)."""
+        tcp_xy, self.offset = tactile.place_above_corrected(ctx, point, self.offset)
+        return tcp_xy
 
     def descent_acceleration(self, ctx):
         """Return the force method's lower acceleration."""

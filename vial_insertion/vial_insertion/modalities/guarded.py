@@ -7,7 +7,7 @@ written once, here, and each method supplies its monitors::
     point = r, the detected target
     repeat:
         no attempt left                     -> 'search_exhausted', the vial kept
-        above point (straight up first, then over), arm the monitor(s) at rest
+        above point (straight up first, then over; ``place_above``), arm the monitor(s) at rest
         guarded descent to the descent target, at the common descent speed and the method's
             acceleration; then disarm and read the stop events
         reached the target, nothing stopped -> nothing resisted below the rack top: release
@@ -26,9 +26,11 @@ wall at 10 N, too little to slip in the gel, held the arm 0.1 mm short of the de
 it is inside the slot, and the placed test says so.
 
 The search (``InsertContext.new_search``) is the paper's envelope around ``r`` within the
-detection's bounds; every descent's point counts as tried. ``in_hand_offset`` is the hook for
-correcting a descent for where the vial sits in the grasp: the TCP goes to the point minus the
-offset, so the vial's axis goes to the point.
+detection's bounds; every descent's point counts as tried. ``place_above`` is the hook for
+correcting a descent for where the vial sits in the grasp: it brings the TCP above the point
+and returns the TCP's ``(x, y)`` for the descent; by default the point itself. The tactile
+methods (``tactile.place_above_corrected``) measure the vial there and move the TCP so that the
+vial's axis, not the TCP, is above the point.
 """
 
 from vial_insertion import workflow
@@ -50,12 +52,14 @@ class GuardedModality(Modality):
         """Return the stop events of the descent just made (a list of workflow.StopEvent)."""
         raise NotImplementedError
 
-    def in_hand_offset(self, ctx):
-        """Return where the vial's axis sits off the TCP, ``(dx, dy)`` in base_link (m).
+    def place_above(self, ctx, point):
+        """Bring the TCP to the approach height for a descent onto ``point``; return its xy.
 
-        The hook for the paper's in-hand correction; none (0, 0) by default.
+        The hook for the paper's in-hand correction; no correction by default: the TCP goes
+        above the point.
         """
-        return (0.0, 0.0)
+        ctx.go_above(point)
+        return point
 
     def insert(self, ctx):
         """Run the loop of the module docstring; return the InsertOutcome."""
@@ -66,9 +70,7 @@ class GuardedModality(Modality):
                 return workflow.InsertOutcome(
                     release=False, failure_reason=workflow.FAILURE_SEARCH_EXHAUSTED,
                     message=f'on the rim after {ctx.attempts} attempts, the attempt limit')
-            dx, dy = self.in_hand_offset(ctx)
-            tcp_xy = (point[0] - dx, point[1] - dy)
-            ctx.go_above(tcp_xy)
+            tcp_xy = self.place_above(ctx, point)
             self.prepare_descent(ctx)
             descent = ctx.descend(tcp_xy, guarded=True,
                                   acceleration=self.descent_acceleration(ctx), point=point)
