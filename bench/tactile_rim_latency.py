@@ -54,8 +54,12 @@ def main():
                              "the reference scenario's)")
     parser.add_argument('--grasp-raise', type=float, default=None,
                         help='m above the nominal grasp (default: tactile.grasp_raise)')
+    parser.add_argument('--slip-threshold', type=float, default=None,
+                        help="normalised slip threshold (default: digit_tracker.yaml's)")
     args = parser.parse_args()
     thresholds = cellkit.default_thresholds()
+    if args.slip_threshold is not None:
+        thresholds = (thresholds[0], args.slip_threshold)
     raise_ = cellkit.default_grasp_raise() if args.grasp_raise is None else args.grasp_raise
     overrides = {'gripper.fingertips': 'digit'}
     if args.shear_stiffness is not None:
