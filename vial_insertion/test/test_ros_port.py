@@ -1,9 +1,10 @@
-"""ros_port's pose conversions: round trips through geometry_msgs, bad poses refused."""
+"""ros_port's pure parts: pose conversions (round trips, bad poses refused), in-hand position."""
 
 import numpy as np
 import pytest
 
 from geometry_msgs.msg import Pose
+from vial_msgs.msg import TactileContact
 
 from vial_insertion import ros_port, workflow
 
@@ -24,3 +25,31 @@ def test_a_bad_pose_from_the_graph_is_a_port_error(bad):
         pose.orientation.w = 0.0
     with pytest.raises(workflow.PortError, match='not a valid pose'):
         ros_port.matrix_of(pose, '/ur5/tcp_pose')
+
+
+def _contact(sensor, position=0.0, calibrated=True, in_contact=True, status=0, message=''):
+    return TactileContact(sensor=sensor, position=position, calibrated=calibrated,
+                          in_contact=in_contact, status=status, message=message)
+
+
+def test_the_in_hand_position_is_the_mean_of_the_first_calibrated_contacts():
+    # The right sensor has no calibration (the tracker fits the left one): it is skipped.
+    contacts = [_contact('right', 9.0, calibrated=False), _contact('left', 0.001),
+                _contact('left', float('nan')), _contact('left', 0.002),
+                _contact('right', 9.0, calibrated=False), _contact('left', 0.006),
+                _contact('left', 0.100)]
+    assert ros_port.in_hand_position(contacts, 3) == pytest.approx(0.003)
+    assert ros_port.in_hand_position(contacts[:4], 3) is None     # not enough yet: wait
+
+
+def test_no_usable_contact_is_a_port_error_naming_each_sensor_reason():
+    contacts = [_contact('left', in_contact=False), _contact('right', calibrated=False)] * 6
+    with pytest.raises(workflow.PortError) as error:
+        ros_port.in_hand_position(contacts, 3)
+    assert 'left: no contact' in str(error.value)
+    assert 'right: not calibrated (run vial_calibrate_tactile' in str(error.value)
+    silent = [_contact('left', status=TactileContact.STATUS_SENSOR_SILENT,
+                       message='left went silent')] * 12
+    with pytest.raises(workflow.PortError, match='left: left went silent'):
+        ros_port.in_hand_position(silent, 3)
+    assert ros_port.in_hand_position(contacts[:11], 3) is None    # 11 < 4 x 3: keep waiting

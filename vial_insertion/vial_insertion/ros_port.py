@@ -64,6 +64,37 @@ MOVE_ACTION = '/ur5/move_linear'
 CONTACT_HISTORY = 64        # /tactile/contact messages kept (both sensors, about 0.5 s at 60 Hz)
 
 
+def _unusable(contact):
+    """Say why a TactileContact gives no calibrated in-hand position."""
+    if contact.status != TactileContact.STATUS_OK:
+        return contact.message or f'status {contact.status}'
+    if not contact.in_contact:
+        return 'no contact'
+    if not contact.calibrated:
+        return 'not calibrated (run vial_calibrate_tactile, or load a calibration_file)'
+    return f'position {contact.position}'
+
+
+def in_hand_position(contacts, frames):
+    """Return the mean calibrated ``position`` of the first ``frames`` usable contacts, or None.
+
+    ``contacts``: TactileContact messages, oldest first. Usable: status OK, in contact,
+    calibrated, a finite position. None while fewer than ``frames`` are usable and fewer than
+    ``4 * frames`` messages came; PortError, with each sensor's reason, when that many came and
+    none was usable.
+    """
+    usable = [m for m in contacts if m.status == TactileContact.STATUS_OK
+              and m.in_contact and m.calibrated and math.isfinite(m.position)]
+    if len(usable) >= frames:
+        return sum(m.position for m in usable[:frames]) / frames
+    if len(contacts) >= 4 * frames and not usable:
+        newest = {m.sensor: m for m in contacts}     # each sensor's newest message
+        raise workflow.PortError(
+            'no calibrated in-hand position on /tactile/contact: ' +
+            '; '.join(f'{name}: {_unusable(m)}' for name, m in sorted(newest.items())))
+    return None
+
+
 def seconds_of(stamp):
     """Return a builtin_interfaces/Time in seconds."""
     return stamp.sec + stamp.nanosec * 1e-9
@@ -397,27 +428,19 @@ class RosCellPort:
         """Return the vial's in-hand position along the pad (m), through the calibration.
 
         The mean ``position`` of the next ``frames`` frames (stamped at or after the node clock
-        of the call) of a calibrated sensor in contact, on ``/tactile/contact``. PortError when
-        frames come and none of them is calibrated and in contact (the reason is the tracker's
-        own), PortTimeout when none come within ``service_timeout``.
+        of the call) of a calibrated sensor in contact, on ``/tactile/contact``
+        (``in_hand_position``). PortError when frames come and none of them is calibrated and in
+        contact (with each sensor's reason), PortTimeout when none come within
+        ``service_timeout``.
         """
         since = self.now() - 1e-9
         deadline = time.monotonic() + self._service_timeout
         with self._cond:
             while True:
                 fresh = [m for m in self._contacts if seconds_of(m.header.stamp) >= since]
-                usable = [m for m in fresh if m.status == TactileContact.STATUS_OK
-                          and m.in_contact and m.calibrated and math.isfinite(m.position)]
-                if len(usable) >= frames:
-                    usable = usable[:frames]
-                    return sum(m.position for m in usable) / len(usable)
-                if len(fresh) >= 4 * frames and not usable:
-                    last = fresh[-1]
-                    why = last.message or ('not calibrated: run vial_calibrate_tactile'
-                                           if not last.calibrated else 'no contact')
-                    raise workflow.PortError(
-                        f'no calibrated in-hand position on /tactile/contact: {last.sensor} '
-                        f'{why}')
+                position = in_hand_position(fresh, frames)
+                if position is not None:
+                    return position
                 left = deadline - time.monotonic()
                 if left <= 0.0:
                     raise workflow.PortTimeout(
