@@ -652,6 +652,26 @@ def test_a_detection_failure_ends_the_trial_before_the_pick():
     assert cell.phases() == ['home', 'image', 'recover', 'done']
 
 
+@pytest.mark.parametrize('held_width', [VIAL_D, 0.0131])     # rubber, DIGIT in the sim
+def test_a_pick_with_a_vial_still_in_the_fingers_is_refused_not_dropped(held_width):
+    # A failed trial kept its vial and went home with it; the next trial must not open there.
+    cell = FakeCell()
+    cell.grasped, cell.width = True, held_width
+    outcome = run(cell, 'force')
+    assert outcome.failure_reason == 'error' and outcome.vial_held
+    assert 'the gripper seems to hold a vial' in outcome.message
+    assert '/sim/reset' in outcome.message
+    assert cell.grip_commands == [], 'the gripper was commanded'
+    assert 'pick' not in cell.phases()
+
+
+@pytest.mark.parametrize('empty_width', [0.0, 0.022, 0.085])   # closed, released, open
+def test_an_empty_gripper_is_not_taken_for_a_held_vial(empty_width):
+    cell = FakeCell()
+    cell.width = empty_width
+    assert run(cell, 'force').success
+
+
 def test_a_detection_with_no_target_point_is_a_detection_failure():
     outcome = run(FakeCell(no_target=True), 'visual')
     assert outcome.failure_reason == 'detection_failed'

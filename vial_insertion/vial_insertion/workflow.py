@@ -59,6 +59,9 @@ Decisions documented here:
   more than ``gripper.drop_tolerance`` past the width they stopped at on the vial
   (``CellPort.grasp_width``), or, in simulation, the truth says it is neither in the grasp nor
   in a slot. It ends the trial with 'dropped'.
+- A pick starts only from empty fingers: fingers at about the vial's width (a failed trial
+  kept its vial, and no /sim/reset or hand took it out) end the trial with 'error' before the
+  gripper opens, instead of dropping that vial at the home pose.
 - Attempts count descents. A guarded method that reaches ``max_attempts`` on the rim ends with
   'search_exhausted' (its search budget is spent), as does a search that left its bounds; the
   vial is kept either way.
@@ -112,6 +115,11 @@ MOVE_ERROR_NAMES = {MOVE_OK: 'none', MOVE_STOPPED: 'stopped', MOVE_CANCELED: 'ca
 GRIPPER_MOVE = 0
 GRIPPER_OPEN = 1
 GRIPPER_CLOSE = 2
+# [m] finger openings counted as holding a vial at the start of a pick: measured on the
+# simulated cell, the rubber pads close on the 15 mm vial at 14.7 mm and the DIGIT gels at
+# 13.1 mm; an empty gripper is open (85 mm, or the 22 mm release opening) or closed (0 mm).
+HELD_WIDTH_BELOW = 0.003
+HELD_WIDTH_ABOVE = 0.001
 
 # Failure reasons (vial_msgs/msg/TrialResult FAILURE_*, same strings).
 FAILURE_NONE = ''
@@ -1164,6 +1172,16 @@ class InsertContext:
 
     def _pick(self, modality):
         c = self.config
+        # A trial that failed keeps its vial and goes home with it; opening the gripper for
+        # the next pick would drop it there. Fingers at a vial's width refuse the pick instead.
+        width = self.port.grasp_width()
+        if width is not None and \
+                c.vial_diameter - HELD_WIDTH_BELOW <= width <= c.vial_diameter + HELD_WIDTH_ABOVE:
+            self.holding = True
+            self.abort(FAILURE_ERROR, f'the fingers are at {1000 * width:.1f} mm, about the '
+                       f"vial's {1000 * c.vial_diameter:g} mm: the gripper seems to hold a vial "
+                       '(one a failed trial kept?); take it out (in simulation: /sim/reset) '
+                       'before the next trial. The gripper was not opened')
         self.phase(PHASE_PICK, 'opening the gripper')
         self.check()
         opened = self.port.gripper(GRIPPER_OPEN, 0.0, c.grip_force)
