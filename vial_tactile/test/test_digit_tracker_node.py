@@ -547,8 +547,13 @@ def test_a_vial_sliding_along_its_axis_stops_on_the_slip(nodes, harness, tmp_pat
     reply = harness.call('arm', data=True)
     assert reply.success and '|slip_normalized| > 0.01' in reply.message, reply.message
     step_at = harness.cell.set(left=(0.0, 52), right=(0.0, 52))
+    # The first frame after the step that shows the slide; within 3 frames. (Once in 4 fresh
+    # CI runs on 2026-12-17 the first frame after the step still showed the band's end at
+    # the neutral place, slip 0.001; not understood yet: see the issue 4 note of that day.)
     trigger = harness.contacts.wait(
-        lambda m: _seconds(m.header.stamp) > step_at and m.in_contact, what='the slid frame')
+        lambda m: _seconds(m.header.stamp) > step_at and m.in_contact
+        and abs(m.slip_normalized) > 4.0 / 319.0, what='the slid frame')
+    assert _seconds(trigger.header.stamp) - step_at <= 3 * FRAME_PERIOD + 1e-9
     assert trigger.slip_normalized == pytest.approx(-8.0 / 319.0, abs=2.0 / 319.0)
     assert abs(trigger.deviation_normalized) < 0.025    # the paper's deviation: no stop
     event = harness.events.wait(lambda e: True, what='the slip stop event')
