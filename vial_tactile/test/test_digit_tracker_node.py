@@ -547,9 +547,10 @@ def test_a_vial_sliding_along_its_axis_stops_on_the_slip(nodes, harness, tmp_pat
     reply = harness.call('arm', data=True)
     assert reply.success and '|slip_normalized| > 0.01' in reply.message, reply.message
     step_at = harness.cell.set(left=(0.0, 52), right=(0.0, 52))
-    # The first frame after the step that shows the slide; within 3 frames. (Once in 4 fresh
-    # CI runs on 2026-12-17 the first frame after the step still showed the band's end at
-    # the neutral place, slip 0.001; not understood yet: see the issue 4 note of that day.)
+    # The first frame after the step that shows the slide; within 3 frames. Not simply the
+    # first frame stamped after step_at: a frame of the tick that set() returned was rendered
+    # from the old scene, and _stamp rounds the drifting float time up to the nanosecond, so
+    # it reads back a hair after step_at (1999 of 2000 ticks do); that failed once in 4 runs.
     trigger = harness.contacts.wait(
         lambda m: _seconds(m.header.stamp) > step_at and m.in_contact
         and abs(m.slip_normalized) > 4.0 / 319.0, what='the slid frame')
