@@ -284,7 +284,7 @@ def test_the_in_hand_correction_puts_the_vial_axis_on_the_point(modality):
     # Measured at rest above the point (after the move there), before the neutral and arming.
     names = _names(cell)
     first = names.index('tactile_position')
-    assert names[first + 1:].index('arm_tactile') >= 0
+    assert 'arm_tactile' in names[first + 1:] and 'arm_tactile' not in names[:first]
     assert cell.feedbacks and any('in-hand correction: the vial 3.00 mm off the TCP' in m
                                   for _, _, m in cell.feedbacks)
 
