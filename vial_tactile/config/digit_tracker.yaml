@@ -16,6 +16,8 @@ digit_tracker:
                                  # 0.25 mm: the vial sliding along its axis; beyond the paper); 0 = off
     stop_on_contact_loss: true   # armed: stop when a sensor with a neutral position loses contact
     silence_timeout: 0.1         # [s of node clock] no frame this long = SENSOR_SILENT
+    backlog_grace: 0.05          # [s wall] a frame arrived this recently: not silent, whatever the
+                                 # node clock says (it can run ahead of frames still in flight)
     wall_silence_timeout: 3.0    # [s wall] the same when /clock stops too; 0 = off; above the
                                  # bridge's 2 s lockstep_timeout (another monitor's hold)
     service_timeout: 5.0         # [s wall] longest wait of a service for its frames

@@ -83,6 +83,8 @@ class FakeCell:
         self.hold = False
         self.hold_timeouts = 0
         self._answered = {s: -1.0 for s in SENSORS}
+        self._sprint = None
+        self._next_frame = self.t
         self._running = True
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -95,6 +97,53 @@ class FakeCell:
             if time.monotonic() > deadline:
                 pytest.fail(f'simulated time did not advance {seconds} s in {timeout} s')
             time.sleep(0.005)
+
+    def sprint(self, seconds, late, lag):
+        """Run ``seconds`` of simulated time at once, as a free-running bridge does until an
+        armed heartbeat reaches it: no wait for the monitors or the node, /clock ahead of the
+        node's work. Every frame of sensor ``late`` reaches the node ``lag`` s of wall time
+        after the sprint (one 230 kB stream behind the other). Return once all are sent."""
+        done = threading.Event()
+        with self._lock:
+            self._sprint = (seconds, late, lag, done)
+        assert done.wait(20.0), 'the sprint did not run'
+
+    def _run_sprint(self, seconds, late, lag, done):
+        end = self.t + seconds
+        held = []
+        while self.t < end - 1e-9:
+            with self._lock:
+                self.t += TICK
+                now, scene = self.t, dict(self._scene)
+            self._clock.publish(Clock(clock=_stamp(now)))
+            if now >= self._next_frame:
+                self._next_frame += FRAME_PERIOD
+                for sensor, msg in self._frames(now, scene):
+                    if sensor == late:
+                        held.append(msg)
+                    else:
+                        self._pubs[sensor].publish(msg)
+                        self.last_sent[sensor] = now
+        time.sleep(lag)
+        for msg in held:
+            self._pubs[late].publish(msg)
+            self.last_sent[late] = _seconds(msg.header.stamp)
+        done.set()
+
+    def _frames(self, now, scene):
+        """The (sensor, Image) of each publishing sensor at ``now``, noted in the gate."""
+        out = []
+        for sensor in (s for s in SENSORS if scene[s] != 'silent'):
+            encoding, frame = self._frame(sensor, scene[sensor])
+            msg = Image(height=frame.shape[0], width=frame.shape[1],
+                        encoding=encoding, step=frame.shape[1] * 3)
+            msg.header.stamp = _stamp(now)
+            msg.header.frame_id = f'digit_{sensor}'
+            msg.data = array.array('B', frame.tobytes())
+            with self._lock:
+                self.gate.published(TOPICS[sensor], now)
+            out.append((sensor, msg))
+        return out
 
     def set(self, **scene):
         """Change the scenes; return the simulated time from which frames show them."""
@@ -155,27 +204,24 @@ class FakeCell:
             time.sleep(0.0005)
 
     def _run(self):
-        next_frame = self.t
         while self._running:
+            with self._lock:
+                sprint, self._sprint = self._sprint, None
+            if sprint is not None:
+                self._run_sprint(*sprint)
+                continue
             self._wait_for_monitors()
             with self._lock:
                 self.t += TICK
                 now, scene = self.t, dict(self._scene)
             self._clock.publish(Clock(clock=_stamp(now)))
-            if now >= next_frame:
-                next_frame += FRAME_PERIOD
-                sent = [s for s in SENSORS if scene[s] != 'silent']
-                for sensor in sent:
-                    encoding, frame = self._frame(sensor, scene[sensor])
-                    msg = Image(height=frame.shape[0], width=frame.shape[1],
-                                encoding=encoding, step=frame.shape[1] * 3)
-                    msg.header.stamp = _stamp(now)
-                    msg.header.frame_id = f'digit_{sensor}'
-                    msg.data = array.array('B', frame.tobytes())
-                    with self._lock:
-                        self.gate.published(TOPICS[sensor], now)
+            if now >= self._next_frame:
+                self._next_frame += FRAME_PERIOD
+                sent = []
+                for sensor, msg in self._frames(now, scene):
                     self._pubs[sensor].publish(msg)
                     self.last_sent[sensor] = now
+                    sent.append(sensor)
                 self._wait_for_node(now, sent)
             time.sleep(TICK)
 
@@ -596,3 +642,43 @@ def test_arming_waits_for_a_late_sensor_and_refuses_a_silent_one(
     reply = harness.call('arm', data=True)
     assert not reply.success and 'right is not publishing' in reply.message, reply.message
     assert time.monotonic() - started >= 2.9
+
+
+def test_a_stream_behind_a_jumping_clock_is_not_silent(nodes, harness, tmp_path, ros_client):
+    """Armed while the bridge runs free: /clock jumps 0.3 s ahead of the right stream, whose
+    frames come 0.1 s of wall time later. A backlog, not silence: no SENSOR_SILENT, no stop.
+    A sensor that stays silent is still reported, once its grace has passed.
+
+    The grace is raised to 0.4 s here (0.05 s by default) so that a loaded host cannot stretch
+    the sprint past it; with backlog_grace 0 the sprint is reported as silence (the campaign's
+    sensor_silent trials), which is what this test guards against.
+    """
+    stop = FakeStop(ros_client.node, ReentrantCallbackGroup())
+    harness.start(nodes, tmp_path, backlog_grace=0.4)
+    assert harness.call('capture_reference').success
+    harness.settle(left=0.0, right=0.0)
+    assert harness.call('set_neutral').success
+    reply = harness.call('arm', data=True)
+    assert reply.success, reply.message
+    sprint_from = harness.cell.t
+    harness.cell.sprint(0.3, late='right', lag=0.1)
+    # Every held right frame was answered as a frame, and the tracker keeps tracking.
+    last = harness.cell.last_sent['right']
+    harness.contact('right', last - 2e-6, lambda m: m.status == OK and m.in_contact,
+                    what='the last held right frame')
+    harness.settle(left=0.0, right=0.0)
+    silent = [m for _, m in harness.contacts.snapshot()
+              if m.status == TactileContact.STATUS_SENSOR_SILENT
+              and _seconds(m.header.stamp) > sprint_from]
+    assert silent == [], silent[0].message
+    assert stop.calls == [] and harness.events.snapshot() == []
+    # Truly silent: reported (and the arm stopped) once the grace has passed on the wall.
+    silent_from = harness.cell.set(right='silent')
+    started = time.monotonic()
+    msg = harness.contacts.wait(
+        lambda m: m.sensor == 'right' and m.status == TactileContact.STATUS_SENSOR_SILENT
+        and _seconds(m.header.stamp) > silent_from, what='SENSOR_SILENT')
+    assert time.monotonic() - started >= 0.3 and 'right' in msg.message
+    event = harness.events.wait(lambda e: True, what='the silence stop event')
+    assert event.reason == ContactEvent.REASON_SENSOR_SILENT and 'right went silent' in \
+        event.message

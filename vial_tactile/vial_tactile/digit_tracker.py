@@ -86,7 +86,13 @@ Silence
     on the loaded 2-core host, a trial stopped 13 ms after arming on a "silent" sensor whose
     frames came 1 ms later); armed, a silent sensor is reported within ``silence_timeout`` of
     the later of its last frame and the arming. Arming itself waits up to ``service_timeout``
-    for a sensor that is late just then.
+    for a sensor that is late just then. Nor is a sensor silent while its last frame arrived
+    less than ``backlog_grace`` of wall time ago: the node clock follows the newest
+    ``/clock`` message, and a node that was behind a free-running bridge when it was armed
+    sees the clock jump ahead of a stream whose frames are still on the way (measured: 0.32 s
+    of node clock within 28 ms of wall time after an arming, the lagging stream's frame 9 ms
+    later). Without ``/clock`` running faster than twice real time, the grace delays no
+    report past ``silence_timeout`` of 0.1 s.
 """
 
 import os
@@ -159,6 +165,15 @@ PARAMETERS = {
     'silence_timeout': (
         0.1, 'a sensor without a frame for this long is silent [s of node clock]',
         (0.001, 10.0)),
+    # 50 ms, as the force monitor's BACKLOG_GRACE: the node clock (the newest /clock) can run
+    # ahead of frames still in flight. Measured in the reference campaign: armed while this
+    # node was behind a free-running bridge, the clock jumped 0.32 s within 28 ms of wall time
+    # and the lagging stream's next frame came 9 ms later; 4 of 60 tactile trials ended as
+    # sensor_silent so. 50 ms of wall is at most 100 ms of simulated time while the cell runs
+    # at up to 2x real time (1.3-1.6 measured with both DIGITs, docs/benchmarks.md).
+    'backlog_grace': (
+        0.05, 'a sensor whose last frame arrived this recently [s wall] is not silent, '
+        'whatever the node clock says; 0 = off', (0.0, 1.0)),
     # 3 s: above the bridge's 2 s lockstep_timeout, for which another armed monitor (the
     # force monitor in force_tactile) may legitimately hold simulated time and the frames.
     'wall_silence_timeout': (
@@ -650,6 +665,11 @@ class DigitTracker(Node):
                 sensor.rx_time = now
                 continue
             gap = (now - sensor.rx_time).nanoseconds * 1e-9
+            if not sensor.silent and \
+                    time.monotonic() - sensor.rx_wall < self._p['backlog_grace']:
+                # Frames flowing by the wall clock: a gap on the node clock is a backlog
+                # (module docstring, "Silence"), not silence; the count goes on meanwhile.
+                continue
             if sensor.silent:
                 last = sensor.silent_reported
                 if last is not None and now >= last and \
