@@ -58,6 +58,12 @@ orchestrator:
       # the paper: at rest above each point the vial's place along the pad, through the
       # tactile calibration, moves the TCP so that the vial's axis lands on the point
       max_in_hand_offset: 0.008           # a larger tracked offset ends the trial (error)
+      search_spacing: 0.00125
+      # BEYOND THE PAPER: S of the DIGIT modalities' search (0 = search.spacing). Their stop
+      # comes at about 15 N, before the 0.75 mm lead-in can guide the vial in: a slot takes
+      # only descents within about 1 mm of its centre (bench/tactile_capture.py), and the
+      # paper's 2.5 mm lattice leaves points 1.77 mm from any slot centre. 1.25 mm leaves
+      # none farther than 0.88 mm; 25 attempts still reach 2.5 mm out (envelope 2)
     visual:
       close_up_distance: 0.20             # camera height over r_z for the second image
       camera_offset: [0.0, -0.09, -0.11]

@@ -9,7 +9,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from test_workflow import CONFIG, FakeCell, run, S, slot_xy
+from test_workflow import CONFIG, FakeCell, run, slot_xy
 from vial_insertion import modalities, workflow
 from vial_insertion.modalities.force import ForceModality
 from vial_insertion.workflow import (GRIPPER_CLOSE, GRIPPER_OPEN, MOVE_STOPPED, MOVE_TRACKING,
@@ -249,11 +249,12 @@ def test_tactile_references_with_the_gripper_open_before_the_grasp():
 def test_tactile_takes_the_neutral_again_before_every_descent():
     cell = FakeCell(detection_error=(0.003, 0.0))
     outcome = run(cell, 'tactile')
-    assert outcome.success and outcome.attempts == 4
+    n = outcome.attempts
+    assert outcome.success and n > 1
     names = _names(cell)
-    assert names.count('arm_tactile') == 4
+    assert names.count('arm_tactile') == n
     # After the grasp (the paper), then at rest above every point (the vial creeps in the gel).
-    assert names.count('tactile_neutral') == 1 + 4
+    assert names.count('tactile_neutral') == 1 + n
     for i, name in enumerate(names):
         if name == 'arm_tactile':
             assert names[i - 1] == 'tactile_neutral'
@@ -354,12 +355,13 @@ def test_force_tactile_arms_both_stop_signals_for_every_descent():
 
     cell.move = move
     outcome = run(cell, 'force_tactile')
-    assert outcome.success and outcome.attempts == 4
-    assert armed_at_descent == [(True, True)] * 4
+    n = outcome.attempts
+    assert outcome.success and n > 1
+    assert armed_at_descent == [(True, True)] * n
     names = _names(cell)
     assert names.count('tactile_reference') == 1
-    assert names.count('tactile_neutral') == 1 + 4
-    assert names.count('arm_force') == names.count('arm_tactile') == 4
+    assert names.count('tactile_neutral') == 1 + n
+    assert names.count('arm_force') == names.count('arm_tactile') == n
     guarded = [m for m in cell.moves if m['guarded']]
     assert {m['acceleration'] for m in guarded} == {CONFIG.force_descent_acceleration}
     assert outcome.peak_contact_force == pytest.approx(25.0)
@@ -370,10 +372,14 @@ def test_force_tactile_with_the_search_from_the_planner():
     config = dataclasses.replace(CONFIG, search_use_planner=True)
     outcome = run(cell, 'force_tactile', config)
     assert outcome.success
+    # Asked with the DIGIT modalities' own S (tactile.search_spacing), half the paper's.
+    assert cell.plan_spacings and set(cell.plan_spacings) == {CONFIG.tactile_search_spacing}
     r = np.array(slot_xy(cell, 5)) + (0.0, -0.003)
-    # r, then (+1, 0), then (0, +1): 0.5 mm from the slot's centre.
-    assert np.allclose(outcome.descent_points[-1], r + (0.0, S))
-    assert outcome.attempts == 3
+    # The lattice point (0, +2) of the second envelope: 0.5 mm from the slot's centre.
+    assert np.allclose(outcome.descent_points[-1], r + (0.0, 2 * CONFIG.tactile_search_spacing))
+    # The same points as this process's own search.
+    local = run(FakeCell(detection_error=(0.0, -0.003)), 'force_tactile')
+    assert local.success and np.allclose(local.descent_points, outcome.descent_points)
 
 
 # The workflow's rules hold whatever a modality does ----------------------------------------

@@ -102,6 +102,7 @@ class FakeCell:
         self.violations = []
         self.detections = []      # refine flags
         self.plan_calls = []
+        self.plan_spacings = []
         self.grip_commands = []   # (command, width)
         self.descents = 0
 
@@ -313,6 +314,7 @@ class FakeCell:
     def plan_search(self, target, bound_width, bound_height, spacing, strategy, tried,
                     max_points):
         self.plan_calls.append((target, tried))
+        self.plan_spacings.append(spacing)
         return search.envelope_points(target, spacing, (bound_width, bound_height),
                                       tried=tried, max_points=max_points, strategy=strategy)
 
@@ -938,9 +940,16 @@ def test_descents_run_at_the_common_speed():
         assert descent['speed'] == CONFIG.descent_speed
 
 
-def test_the_digit_grasp_is_raised_by_grasp_raise_and_nothing_else_changes():
+def test_the_digit_trials_grasp_higher_and_search_finer_and_nothing_else_changes():
     digit = CONFIG.for_fingertips('digit')
     assert CONFIG.for_fingertips('rubber') is CONFIG
+    # The DIGIT modalities' own S (tactile.search_spacing), half the paper's; 0 = the common S.
+    assert CONFIG.search_spacing == pytest.approx(S)
+    assert digit.search_spacing == pytest.approx(0.00125)
+    assert workflow.TrialConfig(tactile_search_spacing=0.0).for_fingertips(
+        'digit').search_spacing == pytest.approx(S)
+    assert dataclasses.replace(digit, pickup_position=CONFIG.pickup_position,
+                               vial_grip_height=V_H, search_spacing=S) == CONFIG
     assert digit.pickup_position[2] == pytest.approx(CONFIG.pickup_position[2] + 0.006)
     assert digit.pickup_position[:2] == CONFIG.pickup_position[:2]
     assert digit.vial_grip_height == pytest.approx(V_H + 0.006)
@@ -951,6 +960,8 @@ def test_the_digit_grasp_is_raised_by_grasp_raise_and_nothing_else_changes():
         CONFIG.for_fingertips('gecko')
     assert workflow.TrialConfig(tactile_grasp_raise=0.0).for_fingertips('digit').vial_grip_height \
         == pytest.approx(V_H)
+    with pytest.raises(ValueError, match='tactile.search_spacing'):
+        workflow.TrialConfig.from_mapping({'tactile': {'search_spacing': -0.001}})
 
 
 def test_math_sanity_of_the_default_heights():

@@ -543,6 +543,7 @@ CONFIG_KEYS = {
     'tactile.grasp_raise': ('tactile_grasp_raise', _non_negative),
     'tactile.in_hand_correction': ('tactile_in_hand_correction', _boolean),
     'tactile.max_in_hand_offset': ('tactile_max_in_hand_offset', _positive),
+    'tactile.search_spacing': ('tactile_search_spacing', _non_negative),
     'visual.close_up_distance': ('close_up_distance', _positive),
     'visual.camera_offset': ('camera_offset', lambda v, k: _vector(v, k, 3)),
     'search.spacing': ('search_spacing', _positive),
@@ -592,6 +593,10 @@ class TrialConfig:
             the point (``CellPort.tactile_position``); false: the TCP goes to the point.
         tactile_max_in_hand_offset: a tracked in-hand offset beyond this (m) is refused (a bad
             calibration or a vial off the gel): the trial ends with an error, the vial kept.
+        tactile_search_spacing: BEYOND THE PAPER: the search's ``S`` (m) in the DIGIT
+            modalities, 0 = ``search_spacing``. Their tactile stop comes before the lead-in can
+            guide the vial in, so a slot takes only descents within about its radial
+            clearance, and a lattice leaves holes unless ``S`` is within ``sqrt(2)`` times that.
         close_up_distance: the visual baseline's camera height above ``r_z`` for its second
             image (m).
         camera_offset: the camera's optical centre in the TCP frame (m), the nominal hand-eye
@@ -631,6 +636,7 @@ class TrialConfig:
     tactile_grasp_raise: float = 0.006
     tactile_in_hand_correction: bool = True
     tactile_max_in_hand_offset: float = 0.008
+    tactile_search_spacing: float = 0.00125
     close_up_distance: float = 0.20
     camera_offset: tuple = (0.0, -0.09, -0.11)
     search_spacing: float = PAPER_SPACING
@@ -681,16 +687,18 @@ class TrialConfig:
         The DIGIT grasp (``tactile.grasp_raise``, beyond the paper) holds the vial that much
         higher than the rubber one, its top edge inside the sensor's image: a vial pushed up
         the gel by a rim then shows its slide (digit_tracker's slip). The pick goes that much
-        higher and V_h grows by as much.
+        higher and V_h grows by as much. The search takes ``tactile.search_spacing`` (beyond
+        the paper) when it is set.
         """
-        if fingertips == 'rubber' or self.tactile_grasp_raise == 0.0:
+        if fingertips == 'rubber':
             return self
         if fingertips != 'digit':
             raise ValueError(f"fingertips must be 'rubber' or 'digit', got {fingertips!r}")
         x, y, z = self.pickup_position
-        return dataclasses.replace(self, pickup_position=(x, y, z + self.tactile_grasp_raise),
-                                   vial_grip_height=self.vial_grip_height +
-                                   self.tactile_grasp_raise)
+        return dataclasses.replace(
+            self, pickup_position=(x, y, z + self.tactile_grasp_raise),
+            vial_grip_height=self.vial_grip_height + self.tactile_grasp_raise,
+            search_spacing=self.tactile_search_spacing or self.search_spacing)
 
     @property
     def safety_z(self):
