@@ -5,8 +5,9 @@ The cell (ur5_driver_sim) renders each pad's frames from its depth camera; the t
 along the pad, a vial's tracked position follows the offset linearly; a vial grasped tilted
 turns the band; no contact shows no band; a rim hit turns the vial in the gel's grasp and the
 frames show it; in the DIGIT grasp of the tactile trials (``tactile.grasp_raise``) a rim stops
-the tracker, by the slip of the vial's top edge, within 50 ms of simulated time of the first
-contact (issue 4), and a vial held still moves neither cue.
+the tracker, by the vial's top edge moving in the image (the gel shears under the load, then
+the vial slides up it), within 50 ms of simulated time of the first contact (issue 4), and a
+vial held still moves neither cue.
 """
 
 import math
@@ -321,9 +322,10 @@ def test_rim_hit_turns_the_vial_and_the_frames_show_it(cell):
 @pytest.mark.parametrize('axis, sign', [(1, 1), (0, 1), (0, -1)],
                          ids=['along the pad', 'along the grip axis +', 'along the grip axis -'])
 def test_a_rim_stops_the_tracker_within_50_ms_in_the_digit_grasp(cell, axis, sign):
-    # The vial slides up the gel (the rim holds it, the arm goes on down); in the DIGIT grasp
-    # its top edge is inside the image, so the band's end shows the slide. Pushed along the
-    # grip axis the vial does not turn, and the paper's deviation across the pad never moves.
+    # The rim holds the vial while the arm goes on down: the gel shears, then the vial slides
+    # up it; in the DIGIT grasp its top edge is inside the image, so the band's end shows
+    # both. Pushed along the grip axis the vial does not turn, and the paper's deviation
+    # across the pad never moves.
     latency, _, went_in = rim_press_latency(cell, 4, axis, sign, default_thresholds(),
                                             default_grasp_raise(), RIM_OFFSET, DESCENT_SPEED)
     assert not went_in
@@ -357,25 +359,15 @@ def _neither_cue_moves_at_rest(cell):
             assert abs(result.slip) < slip_limit / 2, name
 
 
-# --- the gel's shear (gripper.fingertip_kinds.digit.shear_stiffness, off by default) ---------
+# --- the gel's shear (gripper.fingertip_kinds.digit.shear_stiffness) ---------------------------
 
-@pytest.fixture(scope='module')
-def sheared_cell():
-    c = Cell(load_scenario('reference', {
-        'gripper.fingertips': 'digit',
-        'gripper.fingertip_kinds.digit.shear_stiffness': 20000.0}), render=True)
-    yield c
-    c.close()
-
-
-def test_a_sheared_gel_shows_the_load_before_the_vial_slips(sheared_cell):
-    # Seed 7 along the pad: the vial rides the lead-in and does not slip for 50 ms; without
-    # shear the stop came at 64 ms (docs/benchmarks.md). The sheared gel shows the load at
-    # once (and, compliant, lets the lead-in guide the vial on into the slot).
-    latency, _, _ = rim_press_latency(sheared_cell, 7, 1, 1, default_thresholds(),
+def test_the_sheared_gel_shows_the_load_before_the_vial_slips(cell):
+    # Seed 7 along the pad: the vial rides the lead-in, and the contact force climbs to the
+    # gel's grip over 50 ms before the vial slips; with the gel rigid along its face (shear
+    # stiffness 0) nothing in the frames moved until then and the stop came at 64 ms
+    # (docs/benchmarks.md). On its spring the gel carries the vial up as the load grows, and
+    # the band's end shows it at once.
+    assert cell.scenario['gripper']['fingertip_kinds']['digit']['shear_stiffness'] > 0.0
+    latency, _, _ = rim_press_latency(cell, 7, 1, 1, default_thresholds(),
                                       default_grasp_raise(), RIM_OFFSET, DESCENT_SPEED)
     assert latency['slip'] is not None and latency['slip'] <= 0.050, latency
-
-
-def test_a_sheared_gel_at_rest_moves_neither_cue(sheared_cell):
-    _neither_cue_moves_at_rest(sheared_cell)

@@ -97,14 +97,14 @@ gripper:
       max_force: 40.0
       # N; the gel tip cannot take the 2F-85's full force (the paper: the DIGIT cannot grasp as
       # hard as the rubber); the cell clamps the finger force to this (estimate)
-      shear_stiffness: 0.0
-      # N/m; 0 = off (the gel rigid along its face, as measured in docs/results.md). Above 0
-      # the gel rides on a spring along the finger (tool z) under the load of what it holds,
-      # as an elastomer layer shears before it slips: a silicone gel of shear modulus
+      shear_stiffness: 20000.0
+      # N/m; the gel rides on a spring along the finger (tool z) under the load of what it
+      # holds, as an elastomer layer shears before it slips: a silicone gel of shear modulus
       # 0.1-0.3 MPa (handbook range), 1.5-2 mm thick, over the band a vial presses gives 5-25
-      # kN/m (estimate). At 20000 every rim press of bench/tactile_rim_latency.py stopped
-      # within 24 ms, but tactile trials failed (stops at 20 N before the lead-in guides the
-      # vial in; the gel's travel fools the GRIP_z placed test): docs/benchmarks.md
+      # kN/m (estimate). So a vial loaded by a rim moves in the DIGIT's image before it slips
+      # (bench/tactile_rim_latency.py: every rim press stops within 24 ms). 0 = the gel rigid
+      # along its face (the model of the campaigns before 2026-12-17, docs/results.md): a
+      # load that has not yet made the vial slip is then invisible to the tracker
       shear_damping: 20.0         # N s/m; about critical for the 12 g gel and armature (estimate)
       rgba: [0.75, 0.75, 0.8, 1.0]    # grey gel (appearance only)
 
