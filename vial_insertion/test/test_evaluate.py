@@ -8,6 +8,7 @@ import json
 import io
 import math
 import pathlib
+import shutil
 
 from PIL import Image
 import pytest
@@ -383,5 +384,40 @@ def test_modalities_keeps_only_those_trials(bag_a, tmp_path, capsys):
 ])
 def test_bad_modalities_are_refused(bag_a, tmp_path, capsys, names, message):
     status = evaluate.main([bag_a, '--modalities', names, '--output-dir', str(tmp_path / 'o')])
+    assert status == 2
+    assert message in capsys.readouterr().err
+
+
+def test_a_bag_can_give_only_some_modalities(bag_a, bag_b, tmp_path, capsys):
+    # Each modality from the campaign that last measured it: force from B, the rest from A.
+    status = evaluate.main([f'{bag_a}@visual,tactile', f'{bag_b}@force',
+                            '--output-dir', str(tmp_path / 'out')])
+    printed = capsys.readouterr().out
+    assert status == 0, printed
+    assert 'run_a: 4 force trial(s) left out (seeds 1, 4, 6, 9)' in printed
+    assert 'run_b: 2 visual trial(s) left out' in printed
+    assert '8 trials from 2 bag(s)' in printed
+    rows = {r['modality']: r for r in
+            csv.DictReader(io.StringIO((tmp_path / 'out' / 'table.csv').read_text()))}
+    assert (rows['visual']['trials'], rows['force']['trials'], rows['tactile']['trials']) == \
+        ('4', '2', '2')
+    assert rows['force']['successes'] == '2'
+    # A directory whose name holds an @ is still a bag.
+    odd = tmp_path / 'run@2'
+    shutil.copytree(bag_b, odd)
+    assert evaluate.main([str(odd), '--output-dir', str(tmp_path / 'o2')]) == 0
+
+
+@pytest.mark.parametrize('suffix, message', [
+    ('@', 'none empty'),
+    ('@visual,', 'none empty'),
+    ('@force', 'no trial of force in this bag'),
+])
+def test_bad_bag_modalities_are_refused(bag_b, tmp_path, capsys, suffix, message):
+    bag = bag_b if suffix != '@force' else None
+    if bag is None:
+        bag = str(bagio.write_trial_results(tmp_path / 'only_visual',
+                                            [trial('visual', True, 1, 10.0, 1.0)]))
+    status = evaluate.main([bag + suffix, '--output-dir', str(tmp_path / 'o')])
     assert status == 2
     assert message in capsys.readouterr().err

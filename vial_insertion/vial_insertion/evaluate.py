@@ -1,6 +1,6 @@
 """vial_evaluate: the paper's Table I and Figures 4 and 5 from recorded campaign bags.
 
-    vial_evaluate BAG... [--runs-of N] [--output-dir DIR] [--paper] [--modalities A,B]
+    vial_evaluate BAG[@A,B]... [--runs-of N] [--output-dir DIR] [--paper] [--modalities A,B]
 
 Reads the ``/insertion/trial_result`` messages of every bag (``bagio.read_trial_results``)
 and, per modality (visual, force, tactile, force_tactile, then any other in the order seen):
@@ -33,7 +33,9 @@ attempts) and fig5_attempt_distribution.png (successful placements by attempt nu
 share of a modality's trials that succeeded at exactly attempt k, grouped bars; per modality
 the bars add up to its success rate). ``--paper`` adds the rows of Table I of the paper to the
 printed and Markdown tables. ``--modalities visual,force`` keeps only those modalities' trials
-(the others are left out with a note naming their seeds). A bag that cannot be read, or bags
+(the others are left out with a note naming their seeds); ``BAG@visual,force`` does the same
+for one bag, so that a table can take each modality from the campaign that last measured it
+(``vial_evaluate old/bag@visual,force new/bag@tactile``). A bag that cannot be read, or bags
 that hold no trial result at all, are an error: ``vial_evaluate: <why>`` on stderr and exit
 status 2 (one empty campaign bag among others, from a run interrupted in its first trial, is
 skipped with a note).
@@ -367,7 +369,8 @@ def parse_args(argv=None):
         prog='vial_evaluate',
         description='Table I and Figures 4/5 of the paper from recorded campaign bags.')
     parser.add_argument('bags', nargs='+', metavar='BAG',
-                        help='rosbag2 bag directory (or its .mcap file); one run per bag')
+                        help='rosbag2 bag directory (or its .mcap file); one run per bag; '
+                             'BAG@A,B takes only those modalities from it')
     parser.add_argument('--runs-of', type=_positive_int, metavar='N',
                         help='split each modality\'s trials into consecutive runs of N trials '
                              '(a last partial run is kept) instead of one run per bag')
@@ -403,9 +406,26 @@ def recover_unclosed(bags, out=None):
     return result
 
 
+def split_bag_argument(text):
+    """Return (path, modalities or None) of a BAG argument, ``PATH`` or ``PATH@A,B``.
+
+    A path that exists is taken whole, so a directory whose name has an ``@`` still reads.
+    ValueError for an empty path or modality name.
+    """
+    path, sep, names = text.rpartition('@')
+    if not sep or '/' in names or pathlib.Path(text).exists():
+        return text, None
+    wanted = tuple(names.split(','))
+    if not path or '' in wanted:
+        raise ValueError(f'{text!r}: a bag is PATH or PATH@A,B, a comma-separated list of '
+                         'modality names, none empty')
+    return path, wanted
+
+
 def evaluate(bags, runs_of=None, output_dir='evaluation', paper=False, out=None, keep=None):
     """Read the bags, print the table to ``out`` and write the outputs; return the rows.
 
+    ``bags``: paths, or (path, modalities) pairs whose bag gives only those modalities' trials.
     ``keep``: a predicate on each trial result (a dict of bagio.RESULT_KEYS); the others are
     left out with a note (vial_campaign keeps the trials of its results.jsonl).
     Raises bagio.BagError for a bag that cannot be read, or when no bag holds a trial result
@@ -417,16 +437,21 @@ def evaluate(bags, runs_of=None, output_dir='evaluation', paper=False, out=None,
     empty = []
     dropped_any = False
     for bag in bags:
+        bag, only = bag if isinstance(bag, tuple) else (bag, None)
         trials = bagio.read_trial_results(bag)
         if not trials:
             empty.append(str(bag))
         dropped = []
         for trial in trials:
-            if keep is None or keep(trial):
+            if (keep is None or keep(trial)) and (only is None or trial['modality'] in only):
                 results.append(trial)
             else:
                 dropped.append(trial)
         dropped_any = dropped_any or bool(dropped)
+        lacking = sorted(set(only or ()) - {t['modality'] for t in trials})
+        if lacking:
+            # A misspelt name would otherwise just shorten the table.
+            raise bagio.BagError(f'{bag}: no trial of {", ".join(lacking)} in this bag')
         for modality in sorted({t['modality'] for t in dropped}):
             seeds = [t['seed'] for t in dropped if t['modality'] == modality]
             out.write(f'{bag}: {len(seeds)} {modality} trial(s) left out (seeds '
@@ -462,7 +487,14 @@ def main(argv=None):
     except SystemExit as exit_:
         return exit_.code if isinstance(exit_.code, int) else 2
     try:
-        bags = recover_unclosed(args.bags) if args.recover else args.bags
+        split = [split_bag_argument(b) for b in args.bags]
+    except ValueError as err:
+        print(f'vial_evaluate: {err}', file=sys.stderr)
+        return 2
+    try:
+        paths = [path for path, _ in split]
+        paths = recover_unclosed(paths) if args.recover else paths
+        bags = [(path, only) if only else path for path, (_, only) in zip(paths, split)]
         keep = None
         if args.modalities is not None:
             wanted = set(args.modalities)
