@@ -112,18 +112,13 @@ class FakeCell:
         end = self.t + seconds
         held = []
         while self.t < end - 1e-9:
-            with self._lock:
-                self.t += TICK
-                now, scene = self.t, dict(self._scene)
-            self._clock.publish(Clock(clock=_stamp(now)))
-            if now >= self._next_frame:
-                self._next_frame += FRAME_PERIOD
-                for sensor, msg in self._frames(now, scene):
-                    if sensor == late:
-                        held.append(msg)
-                    else:
-                        self._pubs[sensor].publish(msg)
-                        self.last_sent[sensor] = now
+            now, frames = self._tick()
+            for sensor, msg in frames:
+                if sensor == late:
+                    held.append(msg)
+                else:
+                    self._pubs[sensor].publish(msg)
+                    self.last_sent[sensor] = now
         time.sleep(lag)
         for msg in held:
             self._pubs[late].publish(msg)
@@ -211,19 +206,23 @@ class FakeCell:
                 self._run_sprint(*sprint)
                 continue
             self._wait_for_monitors()
-            with self._lock:
-                self.t += TICK
-                now, scene = self.t, dict(self._scene)
-            self._clock.publish(Clock(clock=_stamp(now)))
-            if now >= self._next_frame:
-                self._next_frame += FRAME_PERIOD
-                sent = []
-                for sensor, msg in self._frames(now, scene):
-                    self._pubs[sensor].publish(msg)
-                    self.last_sent[sensor] = now
-                    sent.append(sensor)
-                self._wait_for_node(now, sent)
+            now, frames = self._tick()
+            for sensor, msg in frames:
+                self._pubs[sensor].publish(msg)
+                self.last_sent[sensor] = now
+            self._wait_for_node(now, [sensor for sensor, _ in frames])
             time.sleep(TICK)
+
+    def _tick(self):
+        """Advance one tick and publish /clock; return (now, the frames due: (sensor, Image))."""
+        with self._lock:
+            self.t += TICK
+            now, scene = self.t, dict(self._scene)
+        self._clock.publish(Clock(clock=_stamp(now)))
+        if now < self._next_frame:
+            return now, []
+        self._next_frame += FRAME_PERIOD
+        return now, self._frames(now, scene)
 
     def close(self):
         """Stop the streams and the clock."""
