@@ -681,3 +681,25 @@ def test_a_stream_behind_a_jumping_clock_is_not_silent(nodes, harness, tmp_path,
     event = harness.events.wait(lambda e: True, what='the silence stop event')
     assert event.reason == ContactEvent.REASON_SENSOR_SILENT and 'right went silent' in \
         event.message
+
+
+def test_a_sample_waits_for_a_sensor_that_was_silent_a_moment(nodes, harness, tmp_path):
+    """A calibration sample asked for while the sensor is reported silent (a starved tracker
+    on a loaded host) is taken once its frames are back, within FRESH_FRAME_TIMEOUT."""
+    harness.start(nodes, tmp_path)
+    assert harness.call('capture_reference').success
+    harness.settle(left=0.002, right=0.002)
+    silent_from = harness.cell.set(left='silent')
+    harness.contacts.wait(lambda m: m.sensor == 'left' and _seconds(m.header.stamp) >
+                          silent_from and m.status == TactileContact.STATUS_SENSOR_SILENT,
+                          what='SENSOR_SILENT')
+    threading.Timer(0.3, lambda: harness.cell.set(left=0.002)).start()
+    reply = harness.call('capture_calibration_sample')
+    assert reply.success and 'sample 1: left' in reply.message, reply.message
+    # Silent for good: refused, naming the missing contact.
+    silent_from = harness.cell.set(left='silent')
+    harness.contacts.wait(lambda m: m.sensor == 'left' and _seconds(m.header.stamp) >
+                          silent_from and m.status == TactileContact.STATUS_SENSOR_SILENT,
+                          what='SENSOR_SILENT')
+    reply = harness.call('capture_calibration_sample')
+    assert not reply.success and 'left shows no contact' in reply.message, reply.message

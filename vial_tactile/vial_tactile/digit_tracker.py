@@ -119,7 +119,8 @@ from vial_tactile.pipeline import (ContactTracker, FrameError, NoReferenceError,
                                    TrackerParams)
 
 NAN = float('nan')
-# [s wall] ~/set_neutral first waits this long for a frame of each sensor taken after the request.
+# [s wall] ~/set_neutral and ~/capture_calibration_sample first wait this long for a frame of
+# each sensor taken after the request.
 FRESH_FRAME_TIMEOUT = 1.0
 ENCODING = 'rgb8'
 
@@ -918,6 +919,10 @@ class DigitTracker(Node):
     def _on_capture_sample(self, request, response):
         name = self._p['calibration_sensor']
         sensor = self._sensors[name]
+        # As ~/set_neutral: judged on a frame taken after the request. A tracker starved on a
+        # loaded host may just have reported the sensor silent (unarmed, a warning), which
+        # would otherwise refuse the sample as "no contact" (seen in CI: the 7th sample).
+        self._frames_since(self.get_clock().now(), FRESH_FRAME_TIMEOUT)
         with self._lock:
             reason = None
             if not sensor.tracker.has_references:
