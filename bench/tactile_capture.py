@@ -36,8 +36,6 @@ import numpy as np  # noqa: E402
 
 import test_digit_cell as cellkit  # noqa: E402  (the DIGIT cell test's motion helpers)
 from ur5_driver_sim import kinematics  # noqa: E402
-from ur5_driver_sim.cell import Cell  # noqa: E402
-from ur5_driver_sim.scenario import load_scenario  # noqa: E402
 
 DESCENT_SPEED = cellkit.DESCENT_SPEED
 STOP_DECELERATION = 0.5    # [m/s^2] orchestrator.yaml motion.descent_acceleration
@@ -114,20 +112,10 @@ def main():
                         help='mm off the slot centre')
     parser.add_argument('--directions', type=int, default=8)
     parser.add_argument('--seed', type=int, default=4)
-    parser.add_argument('--shear-stiffness', type=float, default=None,
-                        help='N/m: gripper.fingertip_kinds.digit.shear_stiffness (default: '
-                             "the reference scenario's)")
-    parser.add_argument('--slip-threshold', type=float, default=None,
-                        help="normalised slip threshold (default: digit_tracker.yaml's)")
+    cellkit.add_bench_options(parser)
     args = parser.parse_args()
-    thresholds = cellkit.default_thresholds()
-    if args.slip_threshold is not None:
-        thresholds = (thresholds[0], args.slip_threshold)
+    cell, thresholds = cellkit.bench_setup(args)
     raise_ = cellkit.default_grasp_raise()
-    overrides = {'gripper.fingertips': 'digit'}
-    if args.shear_stiffness is not None:
-        overrides['gripper.fingertip_kinds.digit.shear_stiffness'] = args.shear_stiffness
-    cell = Cell(load_scenario('reference', overrides), render=True)
     shear = cell.scenario['gripper']['fingertip_kinds']['digit']['shear_stiffness']
     print(f'deviation_threshold {thresholds[0]:g}, slip_threshold {thresholds[1]:g}, gel shear '
           f'stiffness {shear:g} N/m, seed {args.seed}, descent {1000 * DESCENT_SPEED:g} mm/s')

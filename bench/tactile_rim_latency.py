@@ -34,8 +34,6 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT / 'tests'), str(ROOT / 'vial_tactile'), str(ROOT / 'ur5_driver_sim')]
 
 import test_digit_cell as cellkit  # noqa: E402  (the DIGIT cell test's motion helpers)
-from ur5_driver_sim.cell import Cell  # noqa: E402
-from ur5_driver_sim.scenario import load_scenario  # noqa: E402
 
 DESCENT_SPEED = cellkit.DESCENT_SPEED
 OFFSET = cellkit.RIM_OFFSET
@@ -49,22 +47,12 @@ def main():
     """Run every case and print a line each."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--seeds', type=int, nargs='+', default=[4, 5])
-    parser.add_argument('--shear-stiffness', type=float, default=None,
-                        help='N/m: gripper.fingertip_kinds.digit.shear_stiffness (default: '
-                             "the reference scenario's)")
     parser.add_argument('--grasp-raise', type=float, default=None,
                         help='m above the nominal grasp (default: tactile.grasp_raise)')
-    parser.add_argument('--slip-threshold', type=float, default=None,
-                        help="normalised slip threshold (default: digit_tracker.yaml's)")
+    cellkit.add_bench_options(parser)
     args = parser.parse_args()
-    thresholds = cellkit.default_thresholds()
-    if args.slip_threshold is not None:
-        thresholds = (thresholds[0], args.slip_threshold)
+    cell, thresholds = cellkit.bench_setup(args)
     raise_ = cellkit.default_grasp_raise() if args.grasp_raise is None else args.grasp_raise
-    overrides = {'gripper.fingertips': 'digit'}
-    if args.shear_stiffness is not None:
-        overrides['gripper.fingertip_kinds.digit.shear_stiffness'] = args.shear_stiffness
-    cell = Cell(load_scenario('reference', overrides), render=True)
     shear = cell.scenario['gripper']['fingertip_kinds']['digit']['shear_stiffness']
     print(f'deviation_threshold {thresholds[0]:g}, slip_threshold {thresholds[1]:g} '
           f'(normalised), grasp {1000 * raise_:g} mm above the nominal one, descent '

@@ -49,6 +49,27 @@ def default_grasp_raise():
     return float(params['tactile']['grasp_raise'])
 
 
+def add_bench_options(parser):
+    """Add the options of the DIGIT benches (bench/tactile_*.py) to an argparse parser."""
+    parser.add_argument('--shear-stiffness', type=float, default=None,
+                        help='N/m: gripper.fingertip_kinds.digit.shear_stiffness (default: '
+                             "the reference scenario's)")
+    parser.add_argument('--slip-threshold', type=float, default=None,
+                        help="normalised slip threshold (default: digit_tracker.yaml's)")
+
+
+def bench_setup(args):
+    """Return (the reference cell with DIGIT fingertips, (deviation, slip) thresholds) for the
+    options of ``add_bench_options``; the caller closes the cell."""
+    thresholds = default_thresholds()
+    if args.slip_threshold is not None:
+        thresholds = (thresholds[0], args.slip_threshold)
+    overrides = {'gripper.fingertips': 'digit'}
+    if args.shear_stiffness is not None:
+        overrides['gripper.fingertip_kinds.digit.shear_stiffness'] = args.shear_stiffness
+    return Cell(load_scenario('reference', overrides), render=True), thresholds
+
+
 # --- a small motion layer: straight TCP lines through the analytic IK ------------------------
 
 def _rx(angle):
