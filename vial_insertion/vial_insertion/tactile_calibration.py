@@ -241,12 +241,9 @@ class TrackerClient:
     def capture_sample(self):
         """Record one sample; return the tracker's message; CalibrationError if refused.
 
-        First waits for a frame of the grasp (stamped from now on, in contact): on a loaded
-        host the tracker lags the simulation, and its newest frame can still be one from
-        before the gripper closed, which the service would refuse as "no contact" (seen once
-        in three calibrations with two busy loops beside it on the 2-core host).
+        The tracker judges it on frames taken after the request (digit_tracker's
+        ``_frames_since``), so a lagging tracker's frames from before the close do not count.
         """
-        self._fresh_contacts(1, calibrated=False)
         answer = self._call('capture_calibration_sample', self._trigger.Request())
         if not answer.success:
             raise CalibrationError(f'sample refused: {answer.message}')
@@ -263,11 +260,6 @@ class TrackerClient:
 
     def contact_position(self, frames=5):
         """Mean calibrated position (m) of the next ``frames`` frames in contact."""
-        fresh = self._fresh_contacts(frames, calibrated=True)
-        return float(np.mean([m.position for m in fresh]))
-
-    def _fresh_contacts(self, frames, calibrated):
-        """The first ``frames`` TactileContacts in contact stamped from now on (node clock)."""
         from vial_insertion.ros_port import seconds_of
         now = self._node.get_clock().now().nanoseconds * 1e-9
         deadline = time.monotonic() + self._timeout
@@ -275,13 +267,13 @@ class TrackerClient:
             while True:
                 fresh = [m for m in self._contacts
                          if seconds_of(m.header.stamp) >= now and m.in_contact and
-                         (m.calibrated or not calibrated)]
+                         m.calibrated]
                 if len(fresh) >= frames:
-                    return fresh[:frames]
+                    return float(np.mean([m.position for m in fresh[:frames]]))
                 if time.monotonic() > deadline:
-                    raise CalibrationError(
-                        f'fewer than {frames} {"calibrated " if calibrated else ""}frames in '
-                        f'contact from the {self._sensor} DIGIT in {self._timeout:g} s')
+                    raise CalibrationError(f'fewer than {frames} calibrated frames in contact '
+                                           f'from the {self._sensor} DIGIT in '
+                                           f'{self._timeout:g} s')
                 self._cond.wait(0.05)
 
 
