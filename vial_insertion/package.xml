@@ -9,7 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>vial_common</exec_depend>
-  <exec_depend>ur5_driver_sim</exec_depend>  <!-- transforms: the project's pose math -->
+  <exec_depend>ur5_driver_sim</exec_depend>  <!-- vial_campaign only: the simulated cell's scenarios -->
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>

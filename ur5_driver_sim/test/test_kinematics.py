@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ur5_driver_sim import kinematics
-from ur5_driver_sim import transforms
+from vial_common import transforms
 
 # UR5 (CB3) DH values typed again here from Universal Robots, "DH Parameters for
 # calculations of kinematics and dynamics", so a typo in the module cannot test itself.

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from ur5_driver_sim import transforms
+from vial_common import transforms
 from ur5_driver_sim.trajectory import LinearMove
 from ur5_driver_sim.trajectory import TrapezoidProfile
 

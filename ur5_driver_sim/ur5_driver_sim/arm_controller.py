@@ -16,7 +16,7 @@ import numpy as np
 
 from ur5_driver_sim import kinematics
 from ur5_driver_sim.trajectory import LinearMove
-from ur5_driver_sim.transforms import invert_transform
+from vial_common.transforms import invert_transform
 
 # Result codes; the same values as vial_msgs/action/MoveLinear's ERROR_* constants.
 ERROR_NONE = 0

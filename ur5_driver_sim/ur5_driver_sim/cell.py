@@ -24,7 +24,7 @@ import numpy as np
 from ur5_driver_sim import cell_model
 from ur5_driver_sim import kinematics
 from ur5_driver_sim.digit_render import DigitRenderer, upsample_bilinear
-from ur5_driver_sim.transforms import invert_transform
+from vial_common.transforms import invert_transform
 
 VIAL_STATES = ('at_pickup', 'in_grasp', 'in_slot', 'partial', 'on_rack', 'fallen')
 

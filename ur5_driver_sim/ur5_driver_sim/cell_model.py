@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 from ur5_driver_sim import kinematics
-from ur5_driver_sim.transforms import quat_from_matrix
+from vial_common.transforms import quat_from_matrix
 
 # Names the cell and the tests look up in the compiled model.
 ARM_BODIES = ('shoulder_link', 'upper_arm_link', 'forearm_link', 'wrist_1_link',

@@ -22,8 +22,8 @@ import math
 
 import numpy as np
 
-from ur5_driver_sim.transforms import check_transform
-from ur5_driver_sim.transforms import invert_transform
+from vial_common.transforms import check_transform
+from vial_common.transforms import invert_transform
 
 JOINT_NAMES = ('shoulder_pan_joint', 'shoulder_lift_joint', 'elbow_joint', 'wrist_1_joint',
                'wrist_2_joint', 'wrist_3_joint')

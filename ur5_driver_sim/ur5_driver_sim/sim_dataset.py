@@ -51,7 +51,7 @@ from ur5_driver_sim import cell_model
 from ur5_driver_sim import kinematics
 from ur5_driver_sim.cell import Cell
 from ur5_driver_sim.scenario import load_scenario, ScenarioError
-from ur5_driver_sim.transforms import invert_transform
+from vial_common.transforms import invert_transform
 
 FORMAT = 'ur5_driver_sim.sim_scene'
 VERSION = 1

@@ -17,11 +17,11 @@ import math
 
 import numpy as np
 
-from ur5_driver_sim.transforms import check_transform
-from ur5_driver_sim.transforms import matrix_from_quat
-from ur5_driver_sim.transforms import quat_from_matrix
-from ur5_driver_sim.transforms import quat_multiply
-from ur5_driver_sim.transforms import quat_slerp
+from vial_common.transforms import check_transform
+from vial_common.transforms import matrix_from_quat
+from vial_common.transforms import quat_from_matrix
+from vial_common.transforms import quat_multiply
+from vial_common.transforms import quat_slerp
 
 # Default rotational limits of a linear move: the joint speed and acceleration defaults of
 # URScript movej (v = 1.05 rad/s, a = 1.4 rad/s^2). Source: Universal Robots, "The URScript

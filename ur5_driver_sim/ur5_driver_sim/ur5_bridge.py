@@ -37,7 +37,7 @@ from ur5_driver_sim.cell import Cell
 from ur5_driver_sim.cell_model import DIGIT_SENSORS
 from ur5_driver_sim.scenario import load_scenario, ScenarioError
 from ur5_driver_sim.sim_clock import LockstepGate, Pacer
-from ur5_driver_sim.transforms import matrix_to_pose, pose_to_matrix
+from vial_common.transforms import matrix_to_pose, pose_to_matrix
 from ur5_driver_sim.wrench_model import WrenchEstimate
 
 VIAL_STATES = {

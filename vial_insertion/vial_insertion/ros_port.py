@@ -42,7 +42,7 @@ from vial_msgs.action import MoveLinear
 from vial_msgs.msg import ContactEvent, SceneTruth, TactileContact
 from vial_msgs.srv import DetectRack, Gripper, PlanSearch
 
-from ur5_driver_sim import transforms
+from vial_common import transforms
 from vial_insertion import workflow
 from vial_insertion.search import SearchPoint
 

@@ -1,4 +1,10 @@
-"""Rotation and rigid-transform helpers shared by the kinematics and trajectory modules.
+"""Rotation and rigid-transform helpers shared by the simulator, the bridge and the orchestrator.
+
+Besides quaternions and 4x4 transforms this module holds the UR controller's pose format: a
+6-vector ``[x, y, z, rx, ry, rz]`` whose rotation part is a rotation vector (axis times angle,
+rad), the format of RTDE's ``actual_TCP_pose`` and of URScript's ``p[...]`` poses
+(:func:`pose_from_ur_vector`, :func:`ur_vector_from_pose`). The project's ``base_link`` is the
+controller's base frame, so these are the only conversion between the two.
 
 Quaternions are (w, x, y, z) everywhere in this package, MuJoCo's order (``mjData.xquat``,
 MJCF ``quat=``), not the (x, y, z, w) order of ``geometry_msgs/Quaternion`` fields: convert at
@@ -242,3 +248,39 @@ def axis_angle_from_matrix(R):
     if norm < 1e-15:
         return np.array([0.0, 0.0, 1.0]), 0.0
     return v / norm, angle
+
+
+def rotation_vector_from_matrix(R):
+    """Return the rotation vector (axis * angle, angle in [0, pi]) of a rotation matrix.
+
+    At an angle of pi the axis' sign is arbitrary (both vectors give the same rotation); the
+    controller may report either.
+    """
+    axis, angle = axis_angle_from_matrix(check_rotation(R))
+    return axis * angle
+
+
+def matrix_from_rotation_vector(v):
+    """Return the 3x3 rotation of a rotation vector (Rodrigues' formula)."""
+    v = _as_finite_array(v, (3,), 'rotation vector')
+    angle = float(np.linalg.norm(v))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = v / angle
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
+
+
+def pose_from_ur_vector(pose):
+    """4x4 transform of a UR pose ``[x, y, z, rx, ry, rz]`` (m, rotation vector in rad)."""
+    pose = _as_finite_array(pose, (6,), 'UR pose')
+    T = np.eye(4)
+    T[:3, :3] = matrix_from_rotation_vector(pose[3:])
+    T[:3, 3] = pose[:3]
+    return T
+
+
+def ur_vector_from_pose(T):
+    """UR pose ``[x, y, z, rx, ry, rz]`` of a 4x4 transform (what ``movel``/``moveL`` take)."""
+    T = check_transform(T)
+    return np.concatenate([T[:3, 3], rotation_vector_from_matrix(T[:3, :3])])
