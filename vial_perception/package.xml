@@ -18,6 +18,9 @@
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <!-- Installed from the package index by requirements.txt: torch (pip) -->
+  <!-- Optional, real cell only: pyrealsense2 2.59.1.11053 (pip), imported by
+       realsense_camera at start; the simulated default does not need it. On a full ROS
+       install realsense2_camera can stand in for realsense_camera (README). -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -37,6 +37,7 @@ setup(
     entry_points={
         'console_scripts': [
             'rack_detector = vial_perception.rack_detector:main',
+            'realsense_camera = vial_perception.realsense_camera:main',
             'build_dataset = vial_perception.build_dataset:main',
             'label_frames = vial_perception.label_frames:main',
             'train_classifier = vial_perception.train:main',

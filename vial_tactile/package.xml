@@ -17,6 +17,10 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- Optional, real cell only: digit-interface 0.2.1 (pip), imported by digit_driver at
+       start; the simulated default does not need it. Install it without its dependencies
+       (pip's no-deps option) and pyudev alone: it declares opencv-python, whose cv2 would
+       overwrite the stack's opencv-python-headless. The README has the commands. -->
 
   <test_depend>python3-pytest</test_depend>
 

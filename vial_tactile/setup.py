@@ -37,6 +37,7 @@ setup(
     entry_points={
         'console_scripts': [
             'digit_tracker = vial_tactile.digit_tracker:main',
+            'digit_driver = vial_tactile.digit_driver:main',
         ],
     },
 )

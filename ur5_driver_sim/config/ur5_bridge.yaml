@@ -1,7 +1,7 @@
 # Default parameters of ur5_bridge (load with --ros-args --params-file <this file>).
 ur5_bridge:
   ros__parameters:
-    backend: mujoco              # 'mujoco' (simulated cell); 'urscript' (real UR5) not yet built
+    backend: mujoco              # 'mujoco' (simulated cell); a real UR5: ur5_bridge_urscript.yaml
     scenario: reference          # name in config/scenarios/ or a path to a scenario YAML
     seed: 0                      # scene seed at start; later scenes come from /sim/reset
     real_time_factor: 1.0        # simulated s per wall s; 0 = as fast as the host allows

@@ -19,7 +19,7 @@ from vial_msgs.srv import Gripper
 
 from ur5_driver_sim.cell_client import CellClient
 from ur5_driver_sim.scenario import load_scenario
-from ur5_driver_sim.ur5_bridge import pose_msg, seconds_of
+from ur5_driver_sim.bridge_messages import pose_msg, seconds_of
 
 pytestmark = pytest.mark.ros
 

@@ -91,7 +91,7 @@ def test_gate_expires_a_silent_monitor():
 
 @pytest.mark.parametrize('seconds', [0.0, 0.008, 20.999999999, 20.9999999996, 21.0, 1e5 + 0.5])
 def test_stamps_round_trip_and_never_go_back(seconds):
-    from ur5_driver_sim.ur5_bridge import seconds_of, stamp_of
+    from ur5_driver_sim.bridge_messages import seconds_of, stamp_of
     stamp = stamp_of(seconds)
     assert 0 <= stamp.nanosec < 1_000_000_000
     assert seconds_of(stamp) == pytest.approx(seconds, abs=6e-10)

@@ -21,7 +21,7 @@ from vial_msgs.action import MoveLinear
 from vial_msgs.msg import SceneTruth
 from vial_msgs.srv import Gripper, ResetScene
 
-from ur5_driver_sim.ur5_bridge import matrix_of, pose_msg, seconds_of
+from ur5_driver_sim.bridge_messages import matrix_of, pose_msg, seconds_of
 
 
 class CellClientError(RuntimeError):

@@ -21,8 +21,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile
 from rclpy.qos import QoSReliabilityPolicy
 
-from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Vector3, WrenchStamped
+from geometry_msgs.msg import Point, PoseStamped, Vector3, WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
@@ -33,11 +32,13 @@ from vial_msgs.srv import Gripper, ResetScene
 from vial_common.node_main import run_node
 
 from ur5_driver_sim import arm_controller
+from ur5_driver_sim.bridge_messages import camera_info_msg, GRIPPER_STROKE
+from ur5_driver_sim.bridge_messages import gripper_request_error, image_msg, matrix_of
+from ur5_driver_sim.bridge_messages import pose_msg, seconds_of, stamp_of
 from ur5_driver_sim.cell import Cell
 from ur5_driver_sim.cell_model import DIGIT_SENSORS
 from ur5_driver_sim.scenario import load_scenario, ScenarioError
 from ur5_driver_sim.sim_clock import LockstepGate, Pacer
-from vial_common.transforms import matrix_to_pose, pose_to_matrix
 from ur5_driver_sim.wrench_model import WrenchEstimate
 
 VIAL_STATES = {
@@ -48,40 +49,6 @@ VIAL_STATES = {
     'on_rack': SceneTruth.VIAL_ON_RACK,
     'fallen': SceneTruth.VIAL_FALLEN,
 }
-GRIPPER_STROKE = (0.0, 0.085)      # [m] Robotiq 2F-85 datasheet
-GRIPPER_SPEED = (0.02, 0.15)       # [m/s] Robotiq 2F-85 datasheet
-GRIPPER_FORCE = (20.0, 235.0)      # [N] Robotiq 2F-85 datasheet
-
-
-def stamp_of(seconds):
-    """builtin_interfaces/Time for a simulated time in seconds (rounded to the nanosecond)."""
-    sec, nanosec = divmod(int(round(seconds * 1e9)), 1_000_000_000)
-    return Time(sec=sec, nanosec=nanosec)
-
-
-def seconds_of(stamp):
-    """Seconds of a builtin_interfaces/Time."""
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
-def pose_msg(T):
-    """geometry_msgs/Pose of a 4x4 transform."""
-    p, q = matrix_to_pose(T)
-    return Pose(position=Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                orientation=Quaternion(w=float(q[0]), x=float(q[1]), y=float(q[2]),
-                                       z=float(q[3])))
-
-
-def matrix_of(pose):
-    """4x4 transform of a geometry_msgs/Pose; raises ValueError on NaN or a zero quaternion."""
-    p = np.array([pose.position.x, pose.position.y, pose.position.z], dtype=float)
-    q = np.array([pose.orientation.w, pose.orientation.x, pose.orientation.y,
-                  pose.orientation.z], dtype=float)
-    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
-        raise ValueError('pose holds NaN or infinity')
-    if np.linalg.norm(q) < 1e-6:
-        raise ValueError('orientation quaternion is zero')
-    return pose_to_matrix(p, q / np.linalg.norm(q))
 
 
 # [s wall] A lockstep hold this long is logged (the monitor, its newest acknowledgement).
@@ -95,11 +62,6 @@ class Ur5Bridge(Node):
         super().__init__('ur5_bridge', automatically_declare_parameters_from_overrides=False)
         self._declare_parameters()
         self._check_parameters()
-        backend = self.get_parameter('backend').value
-        if backend != 'mujoco':
-            raise RuntimeError(
-                f"backend '{backend}' is not available: this build has the 'mujoco' backend "
-                'only (the urscript backend for a real UR5 is tracked as its own issue)')
 
         overrides = self._scene_overrides_from_cli()
         self.scenario = load_scenario(self.get_parameter('scenario').value, overrides)
@@ -405,35 +367,14 @@ class Ur5Bridge(Node):
             self._pub_truth.publish(self._truth_msg(self.cell.truth(), stamp))
 
     def _publish_camera(self, stamp):
-        rgb = self.cell.render_camera()
-        k = self.cell.camera_intrinsics()
-        image = Image()
-        image.header.stamp = stamp
-        image.header.frame_id = 'camera_color_optical_frame'
-        image.height, image.width = int(rgb.shape[0]), int(rgb.shape[1])
-        image.encoding = 'rgb8'
-        image.step = image.width * 3
-        image.data = rgb.tobytes()
+        image = image_msg(self.cell.render_camera(), stamp, 'camera_color_optical_frame')
         self._pub_image.publish(image)
-        info = CameraInfo()
-        info.header = image.header
-        info.height, info.width = image.height, image.width
-        info.distortion_model = 'plumb_bob'
-        info.d = [0.0] * 5
-        info.k = [k['fx'], 0.0, k['cx'], 0.0, k['fy'], k['cy'], 0.0, 0.0, 1.0]
-        info.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-        info.p = [k['fx'], 0.0, k['cx'], 0.0, 0.0, k['fy'], k['cy'], 0.0, 0.0, 0.0, 1.0, 0.0]
-        self._pub_info.publish(info)
+        self._pub_info.publish(camera_info_msg(self.cell.camera_intrinsics(), image.header,
+                                               image.width, image.height))
 
     def _publish_digits(self, stamp, t):
         for name, rgb in self.cell.render_digits().items():
-            image = Image()
-            image.header.stamp = stamp
-            image.header.frame_id = f'digit_{name}'
-            image.height, image.width = int(rgb.shape[0]), int(rgb.shape[1])
-            image.encoding = 'rgb8'
-            image.step = image.width * 3
-            image.data = rgb.tobytes()
+            image = image_msg(rgb, stamp, f'digit_{name}')
             publisher = self._pub_digits[name]
             publisher.publish(image)
             # An armed tracker holds the simulation until it has acknowledged this frame.
@@ -555,7 +496,7 @@ class Ur5Bridge(Node):
     # /ur5/gripper ----------------------------------------------------------------------
 
     def _on_gripper(self, request, response):
-        reason = self._gripper_request_error(request)
+        reason = gripper_request_error(request)
         if reason is None:
             with self._busy_lock:
                 if self._gripper_busy:
@@ -593,26 +534,6 @@ class Ur5Bridge(Node):
         finally:
             self._gripper_busy = False
 
-    @staticmethod
-    def _gripper_request_error(request):
-        values = (request.width, request.speed, request.force)
-        if not all(math.isfinite(v) for v in values):
-            return 'width, speed and force must be finite'
-        if request.command not in (Gripper.Request.COMMAND_MOVE, Gripper.Request.COMMAND_OPEN,
-                                   Gripper.Request.COMMAND_CLOSE):
-            return f'unknown command {request.command}'
-        if request.command == Gripper.Request.COMMAND_MOVE and not (
-                GRIPPER_STROKE[0] <= request.width <= GRIPPER_STROKE[1]):
-            return (f'width {1000 * request.width:g} mm outside the 2F-85 stroke of '
-                    f'0-{1000 * GRIPPER_STROKE[1]:g} mm')
-        if request.speed != 0.0 and not GRIPPER_SPEED[0] <= request.speed <= GRIPPER_SPEED[1]:
-            return (f'speed {request.speed:g} m/s outside {GRIPPER_SPEED[0]:g}-'
-                    f'{GRIPPER_SPEED[1]:g} m/s')
-        if request.force != 0.0 and not GRIPPER_FORCE[0] <= request.force <= GRIPPER_FORCE[1]:
-            return (f'force {request.force:g} N outside {GRIPPER_FORCE[0]:g}-'
-                    f'{GRIPPER_FORCE[1]:g} N')
-        return None
-
     # /sim/reset ------------------------------------------------------------------------
 
     def _on_reset(self, request, response):
@@ -642,11 +563,35 @@ class Ur5Bridge(Node):
             self._thread.join(timeout=5.0)
 
 
+BACKENDS = ('mujoco', 'urscript')
+
+
+def chosen_backend():
+    """The ``backend`` parameter this process was started with (read by a probe node)."""
+    probe = rclpy.create_node('ur5_bridge', start_parameter_services=False,
+                              enable_rosout=False)
+    try:
+        return probe.declare_parameter('backend', 'mujoco').value
+    finally:
+        probe.destroy_node()
+
+
+def make_bridge():
+    """The bridge node of the chosen backend; refuses an unknown one, naming both."""
+    backend = chosen_backend()
+    if backend == 'mujoco':
+        return Ur5Bridge()
+    if backend == 'urscript':
+        from ur5_driver_sim.urscript_bridge import UrscriptBridge
+        return UrscriptBridge()
+    raise RuntimeError(f"unknown backend '{backend}': choose one of {', '.join(BACKENDS)}")
+
+
 def main(args=None):
     """Run the bridge until Ctrl-C."""
     # Threads: a running move's execute loop, a waiting gripper or reset call, the stop
     # service and heartbeats must all be served at once.
-    run_node(Ur5Bridge, 'ur5_bridge', (ScenarioError, RuntimeError),
+    run_node(make_bridge, 'ur5_bridge', (ScenarioError, RuntimeError),
              num_threads=8, close=lambda node: node.shutdown(), args=args)
 
 

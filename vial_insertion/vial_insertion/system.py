@@ -6,7 +6,10 @@ launch are not served as wheels here; ``launch/vial_system.launch.py`` does the 
 ROS 2 install). Started:
 
 - ``ur5_bridge`` (ur5_driver_sim): the simulated cell (backend ``mujoco``), with the scenario,
-  seed, fingertip kind and any scenario override (``-p scene.<dotted.key>:=value``);
+  seed, fingertip kind and any scenario override (``-p scene.<dotted.key>:=value``); or, with
+  backend ``urscript``, a real UR5 (or the controller stand-in) at ``robot_ip``, with its own
+  parameter file ``ur5_bridge_urscript.yaml`` and the orchestrator judging by the paper's
+  placed test (``use_truth`` false: there is no ``/sim/truth``);
 - ``rack_detector`` (vial_perception);
 - ``digit_tracker`` (vial_tactile), only with DIGIT fingertips: with rubber ones no DIGIT frame
   is ever published, and the tracker would only report silent sensors;
@@ -74,6 +77,7 @@ NODES = collections.OrderedDict([
                               ('/trigger_insertion',), ('/insert_vial',))),
 ])
 SIM_ONLY_SERVICES = ('/sim/reset',)
+URSCRIPT_BRIDGE_PARAMS = 'ur5_bridge_urscript.yaml'   # the bridge's parameters on a real UR5
 # In vial_tactile's share/config: the calibration of the simulated DIGITs that digit_tracker
 # loads with the mujoco backend (params={'digit_tracker': {'calibration_file': ...}} for
 # another; vial_calibrate_tactile always names its own file, so it never rewrites this one).
@@ -145,7 +149,7 @@ class System:
 
     def __init__(self, fingertips='rubber', scenario='reference', seed=0, overrides=None,
                  backend='mujoco', real_time_factor=None, use_sim_time=None, params=None,
-                 without=(), log_dir=None, discovery_wait=2.0, status=None):
+                 without=(), log_dir=None, discovery_wait=2.0, status=None, robot_ip=None):
         """Describe a system; nothing starts before ``start``.
 
         ``overrides``: scenario values by dotted key (``{'target_rack.rows': 3}``; values may
@@ -154,6 +158,7 @@ class System:
         under development, one run by hand in a debugger). ``use_sim_time`` defaults to true
         with the mujoco backend. ``discovery_wait`` [s]: how long start looks for another
         graph before starting. ``status``: a callable given one-line progress messages.
+        ``robot_ip``: the controller's address with the urscript backend (required there).
         """
         if fingertips not in FINGERTIPS:
             raise ValueError(f'fingertips must be one of {list(FINGERTIPS)}, got {fingertips!r}')
@@ -172,6 +177,9 @@ class System:
         self.scenario = scenario
         self.seed = int(seed)
         self.backend = backend
+        if backend == 'urscript' and not robot_ip:
+            raise ValueError('the urscript backend needs robot_ip (the controller\'s address)')
+        self.robot_ip = robot_ip
         self.real_time_factor = real_time_factor
         self.use_sim_time = backend == 'mujoco' if use_sim_time is None else bool(use_sim_time)
         self.discovery_wait = float(discovery_wait)
@@ -208,14 +216,19 @@ class System:
             raise SystemStartError(f'package {spec.package} is not installed: build the '
                                    'workspace (make build) and source tools/env.sh') from None
         executable = pathlib.Path(prefix) / 'lib' / spec.package / spec.executable
-        params_file = pathlib.Path(share) / 'config' / spec.params_file
+        params_file = pathlib.Path(share) / 'config' / (
+            URSCRIPT_BRIDGE_PARAMS if name == 'ur5_bridge' and self.backend == 'urscript'
+            else spec.params_file)
         for path in (executable, params_file):
             if not path.is_file():
                 raise SystemStartError(f'{path} is missing: build the workspace (make build)')
         values = collections.OrderedDict()
         if self.use_sim_time:
             values['use_sim_time'] = True
-        if name == 'ur5_bridge':
+        if name == 'ur5_bridge' and self.backend == 'urscript':
+            values['backend'] = self.backend
+            values['robot_ip'] = self.robot_ip
+        elif name == 'ur5_bridge':
             values['backend'] = self.backend
             values['scenario'] = _absolute_scenario(self.scenario)
             values['seed'] = self.seed
@@ -224,6 +237,8 @@ class System:
             values['scene.' + FINGERTIPS_KEY] = self.fingertips
             for key, value in self.overrides.items():
                 values['scene.' + key] = value
+        if name == 'orchestrator' and self.backend != 'mujoco':
+            values['use_truth'] = False     # no /sim/truth: the paper's placed test judges
         if name == 'digit_tracker' and self.backend == 'mujoco':
             # The simulated DIGITs come calibrated: vial_calibrate_tactile measured this file
             # on the simulated cell (its header says when and how well).
@@ -451,6 +466,8 @@ def _parser():
                     'and action is served, and take it down on Ctrl-C or SIGTERM.')
     parser.add_argument('--backend', choices=BACKENDS, default='mujoco',
                         help='ur5_bridge backend (default mujoco, the simulated cell)')
+    parser.add_argument('--robot-ip', default=None,
+                        help='the UR controller\'s address (with --backend urscript)')
     parser.add_argument('--fingertips', choices=FINGERTIPS, default='rubber',
                         help='fingertip kind (scenario key gripper.fingertips); digit also '
                              'starts digit_tracker (default rubber)')
@@ -490,7 +507,7 @@ def _system_from_args(args):
     return System(fingertips=args.fingertips, scenario=args.scenario, seed=args.seed,
                   overrides=overrides, backend=args.backend,
                   real_time_factor=args.real_time_factor, params=params,
-                  without=args.without, log_dir=args.log_dir,
+                  without=args.without, log_dir=args.log_dir, robot_ip=args.robot_ip,
                   status=lambda message: print(f'vial_system: {message}', flush=True))
 
 

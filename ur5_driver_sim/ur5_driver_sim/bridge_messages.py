@@ -1,0 +1,96 @@
+"""ROS messages of the bridge, built the same way by every backend (and the stand-ins).
+
+The mujoco and urscript backends publish the same topics with the same layouts; these helpers
+are the one place those layouts are written.
+"""
+
+import math
+
+import numpy as np
+
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, Pose, Quaternion
+from sensor_msgs.msg import CameraInfo, Image
+from vial_msgs.srv import Gripper
+from vial_common.transforms import matrix_to_pose, pose_to_matrix
+
+GRIPPER_STROKE = (0.0, 0.085)      # [m] Robotiq 2F-85 datasheet
+GRIPPER_SPEED = (0.02, 0.15)       # [m/s] Robotiq 2F-85 datasheet
+GRIPPER_FORCE = (20.0, 235.0)      # [N] Robotiq 2F-85 datasheet
+
+
+def stamp_of(seconds):
+    """builtin_interfaces/Time for a time in seconds (rounded to the nanosecond)."""
+    sec, nanosec = divmod(int(round(seconds * 1e9)), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def seconds_of(stamp):
+    """Seconds of a builtin_interfaces/Time."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def pose_msg(T):
+    """geometry_msgs/Pose of a 4x4 transform."""
+    p, q = matrix_to_pose(T)
+    return Pose(position=Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                orientation=Quaternion(w=float(q[0]), x=float(q[1]), y=float(q[2]),
+                                       z=float(q[3])))
+
+
+def matrix_of(pose):
+    """4x4 transform of a geometry_msgs/Pose; raises ValueError on NaN or a zero quaternion."""
+    p = np.array([pose.position.x, pose.position.y, pose.position.z], dtype=float)
+    q = np.array([pose.orientation.w, pose.orientation.x, pose.orientation.y,
+                  pose.orientation.z], dtype=float)
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+        raise ValueError('pose holds NaN or infinity')
+    if np.linalg.norm(q) < 1e-6:
+        raise ValueError('orientation quaternion is zero')
+    return pose_to_matrix(p, q / np.linalg.norm(q))
+
+
+def image_msg(rgb, stamp, frame_id):
+    """sensor_msgs/Image (rgb8) of an (H, W, 3) uint8 array."""
+    image = Image()
+    image.header.stamp = stamp
+    image.header.frame_id = frame_id
+    image.height, image.width = int(rgb.shape[0]), int(rgb.shape[1])
+    image.encoding = 'rgb8'
+    image.step = image.width * 3
+    image.data = rgb.tobytes()
+    return image
+
+
+def camera_info_msg(k, header, width, height):
+    """sensor_msgs/CameraInfo of pinhole intrinsics ``k`` (fx, fy, cx, cy), no distortion."""
+    info = CameraInfo()
+    info.header = header
+    info.height, info.width = int(height), int(width)
+    info.distortion_model = 'plumb_bob'
+    info.d = [0.0] * 5
+    info.k = [k['fx'], 0.0, k['cx'], 0.0, k['fy'], k['cy'], 0.0, 0.0, 1.0]
+    info.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    info.p = [k['fx'], 0.0, k['cx'], 0.0, 0.0, k['fy'], k['cy'], 0.0, 0.0, 0.0, 1.0, 0.0]
+    return info
+
+
+def gripper_request_error(request):
+    """Why a vial_msgs/Gripper request is malformed, or None (both backends check it)."""
+    values = (request.width, request.speed, request.force)
+    if not all(math.isfinite(v) for v in values):
+        return 'width, speed and force must be finite'
+    if request.command not in (Gripper.Request.COMMAND_MOVE, Gripper.Request.COMMAND_OPEN,
+                               Gripper.Request.COMMAND_CLOSE):
+        return f'unknown command {request.command}'
+    if request.command == Gripper.Request.COMMAND_MOVE and not (
+            GRIPPER_STROKE[0] <= request.width <= GRIPPER_STROKE[1]):
+        return (f'width {1000 * request.width:g} mm outside the 2F-85 stroke of '
+                f'0-{1000 * GRIPPER_STROKE[1]:g} mm')
+    if request.speed != 0.0 and not GRIPPER_SPEED[0] <= request.speed <= GRIPPER_SPEED[1]:
+        return (f'speed {request.speed:g} m/s outside {GRIPPER_SPEED[0]:g}-'
+                f'{GRIPPER_SPEED[1]:g} m/s')
+    if request.force != 0.0 and not GRIPPER_FORCE[0] <= request.force <= GRIPPER_FORCE[1]:
+        return (f'force {request.force:g} N outside {GRIPPER_FORCE[0]:g}-'
+                f'{GRIPPER_FORCE[1]:g} N')
+    return None
