@@ -473,8 +473,11 @@ class ControllerStandin:
                 self._pending_done = lambda: not self._arm.busy
         elif cmd == CMD_SPEEDL:
             xd, acceleration = self._vector(0), self._double(6)
-            self.commands.append((t, name, dict(xd=xd.tolist(), acceleration=acceleration,
-                                                time=self._double(7))))
+            # The script re-reads a realtime command every cycle until the next one comes:
+            # a speedL is recorded when its arguments change.
+            args = dict(xd=xd.tolist(), acceleration=acceleration, time=self._double(7))
+            if not self.commands or self.commands[-1][1:] != (name, args):
+                self.commands.append((t, name, args))
             if self._speed is None or self._speed.stopping:
                 self._speed = SpeedMotion(self.cell.tcp_pose(), self.cell.joint_targets())
             self._speed.command(xd, acceleration)
