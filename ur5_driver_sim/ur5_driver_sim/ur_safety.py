@@ -69,6 +69,8 @@ class SafetyLimits:
             raise ValueError('safety limits must be finite numbers')
         if any(lo >= hi for lo, hi in zip(self.workspace_min, self.workspace_max)):
             raise ValueError('workspace_min must be below workspace_max on every axis')
+        if self.workspace_margin < 0.0:
+            raise ValueError('workspace_margin must be >= 0')
         if min(self.max_tool_speed, self.max_tool_acceleration, self.force_limit) <= 0.0:
             raise ValueError('max_tool_speed, max_tool_acceleration and force_limit must be > 0')
         # The UR5's own ceilings (CB3 data sheet: tool speed about 1 m/s).
@@ -79,6 +81,8 @@ class SafetyLimits:
         """The axis and bound ``position`` is beyond, as a phrase, or None when inside."""
         for axis, value, lo, hi in zip('xyz', position, self.workspace_min,
                                        self.workspace_max):
+            if not math.isfinite(value):
+                return f'{axis} is not a finite number ({value})'
             if value < lo - margin:
                 return f'{axis} {value:.3f} m below the workspace box minimum {lo:.3f} m'
             if value > hi + margin:

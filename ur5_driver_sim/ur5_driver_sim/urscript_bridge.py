@@ -245,7 +245,14 @@ class UrscriptBridge(Node):
         """Log ``message`` once until it changes (a retry loop must not flood the log)."""
         if self._reported.get(key) != message:
             self._reported[key] = message
-            getattr(self.get_logger(), level)(message)
+            # One call site per severity: rclpy refuses a call site whose severity changes.
+            logger = self.get_logger()
+            if level == 'info':
+                logger.info(message)
+            elif level == 'warning':
+                logger.warning(message)
+            else:
+                logger.error(message)
 
     def _reachable(self, port):
         try:
@@ -499,14 +506,14 @@ class UrscriptBridge(Node):
         if now - state.received > timeout:
             with self._lock:
                 self._connected = False
+            self._reported.clear()      # the reconnection is logged anew, step by step
             message = (f'move aborted: no RTDE data from the controller for '
                        f'{now - state.received:.3f} s (connection lost or lagging); the '
                        'controller\'s watchdog stops the program if the bridge cannot')
-            try:
-                self._send_stop(move, 10.0)
-            except RuntimeError:
-                pass
             self._end(move, ur_safety.ERROR_SAFETY, message)
+            # A stop may still reach a lagging controller; on a dead link it would block until
+            # ur-rtde gives up, so it is tried beside the loop, never in it.
+            threading.Thread(target=self._try_stop, args=(move,), daemon=True).start()
 
     # Stopping --------------------------------------------------------------------------
 
@@ -517,6 +524,12 @@ class UrscriptBridge(Node):
                 self._control.speedStop(deceleration)
             else:
                 self._control.stopL(deceleration, True)
+
+    def _try_stop(self, move):
+        try:
+            self._send_stop(move, 10.0)
+        except RuntimeError:
+            pass
 
     def _halt(self, move, code, message, deceleration=None):
         """Stop the arm; the move ends with ``code`` once it is at rest."""

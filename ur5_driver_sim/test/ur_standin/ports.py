@@ -38,9 +38,12 @@ class LineServer:
         self._running = False
         if self._listener is not None:
             try:
-                self._listener.close()
+                # shutdown() wakes the accept() blocked on it; close() alone does not on
+                # Linux, and the port would stay bound until one more client came.
+                self._listener.shutdown(socket.SHUT_RDWR)
             except OSError:
                 pass
+            self._listener.close()
         self.drop_clients()
 
     def drop_clients(self):
