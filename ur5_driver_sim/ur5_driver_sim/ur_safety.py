@@ -22,28 +22,23 @@ import math
 
 import numpy as np
 
+from ur5_driver_sim import arm_controller
 from ur5_driver_sim.trajectory import LinearMove
 from vial_common.transforms import rotation_vector_from_matrix
 
-# Result codes, the values of vial_msgs/action/MoveLinear's ERROR_* constants.
-ERROR_NONE = 0
-ERROR_STOPPED = 1
-ERROR_CANCELED = 2
-ERROR_UNREACHABLE = 3
-ERROR_TRACKING = 4
-ERROR_NO_MONITOR = 5
+# Result codes (vial_msgs/action/MoveLinear's ERROR_* values) and the refusal, shared with the
+# simulated arm's controller.
+ERROR_NONE = arm_controller.ERROR_NONE
+ERROR_STOPPED = arm_controller.ERROR_STOPPED
+ERROR_CANCELED = arm_controller.ERROR_CANCELED
+ERROR_UNREACHABLE = arm_controller.ERROR_UNREACHABLE
+ERROR_TRACKING = arm_controller.ERROR_TRACKING
+ERROR_NO_MONITOR = arm_controller.ERROR_NO_MONITOR
 # Not in MoveLinear: the move was refused or ended by a safety limit of the bridge or by the
 # controller's safety system; reported as ERROR_TRACKING with the reason in the message.
 ERROR_SAFETY = ERROR_TRACKING
-
-
-class MoveRefused(Exception):
-    """A move the bridge will not send; ``code`` is an ERROR_* value, the message says why."""
-
-    def __init__(self, code, message):
-        super().__init__(message)
-        self.code = code
-        self.message = message
+# A move the bridge will not send; ``code`` is an ERROR_* value, the message says why.
+MoveRefused = arm_controller.MoveRejected
 
 
 @dataclasses.dataclass
