@@ -115,18 +115,16 @@ def wait_ready(proc):
 
 
 @pytest.fixture(scope='class')
-def shared(tmp_path_factory):
+def shared(module_nodes, tmp_path_factory):
     """One stand-in and bridge for the tests of a class; down before the next test."""
-    from conftest import NodeProcesses
     folder = tmp_path_factory.mktemp('shared')
-    procs = NodeProcesses(folder)
-    try:
-        with StandinProcess(standin_address(41), log_path=folder / 'standin.log') as standin:
-            bridge = start_bridge(procs, standin.host)
+    with StandinProcess(standin_address(41), log_path=folder / 'standin.log') as standin:
+        bridge = start_bridge(module_nodes, standin.host)
+        try:
             wait_ready(bridge)
             yield standin, bridge
-    finally:
-        procs.stop_all()
+        finally:
+            module_nodes.stop(bridge)    # no second bridge in the graph of the next tests
 
 
 @pytest.fixture
