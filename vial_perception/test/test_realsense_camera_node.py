@@ -126,6 +126,33 @@ def test_images_and_camera_info_as_the_simulated_cell_publishes_them(
     assert proc.poll() is None
 
 
+def test_images_carry_the_device_stamp_on_the_system_clock_else_the_arrival(
+        nodes, ros_client, fake_env):
+    """The fake stamps its frames 0.4 s before they are handed over: that stamp is
+    published when its domain is the system clock's, the arrival when it is the camera's."""
+    ages = []
+    ros_client.node.create_subscription(
+        Image, '/camera/color/image_raw',
+        lambda m: ages.append(time.time() - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9)),
+        RELIABLE)
+    fake_env.setenv('FAKE_RS_STAMP_OFFSET', '0.4')
+    # Ages at arrival: the device stamp's are 0.4 s and more, the arrival's near 0 (the
+    # median: the first images of a new connection may come late on a loaded host).
+    for domain, source, low, high in (('global_time', 'device timestamp', 0.39, 0.6),
+                                      ('hardware_clock', 'arrival time', -0.01, 0.2)):
+        fake_env.setenv('FAKE_RS_TIMESTAMP_DOMAIN', domain)
+        ages.clear()
+        proc = nodes.start('vial_perception', 'realsense_camera')
+        deadline = time.monotonic() + 15
+        while len(ages) < 8:
+            assert time.monotonic() < deadline, f'no images ({domain}):\n{nodes.output(proc)}'
+            time.sleep(0.02)
+        got = ages[:]
+        assert min(got) >= low and low <= float(np.median(got)) <= high, (domain, got)
+        assert f'frames stamped with the {source}' in nodes.output(proc)
+        nodes.stop(proc)
+
+
 def test_the_rack_detector_takes_the_driver_images(nodes, ros_client, fake_env):
     """rack_detector finds nothing wrong with the driver's image and camera_info: its answer
     is about the (synthetic) content, not the format."""
@@ -188,23 +215,26 @@ def test_a_missing_camera_keeps_the_node_up_until_it_appears(
 
 
 def test_an_unplugged_camera_goes_silent_and_streams_again_when_back(
-        nodes, ros_client, fake_env):
-    fake_env.setenv('FAKE_RS_UNPLUG_AFTER', '30')
-    fake_env.setenv('FAKE_RS_REPLUG_AFTER', '1.5')
+        nodes, ros_client, fake_env, tmp_path):
+    plugged = tmp_path / 'serials'
+    plugged.write_text(SERIAL)
+    fake_env.setenv('FAKE_RS_SERIALS_FILE', str(plugged))
     images = Recorder(ros_client.node, Image, '/camera/color/image_raw')
     proc = nodes.start('vial_perception', 'realsense_camera',
                        params={'publish_rate': 0.0, 'frame_timeout': 0.3,
                                'reconnect_period': 0.3})
+    images.wait(10)
+    plugged.write_text('')
     out = wait_for_log(nodes, proc, f"RealSense {SERIAL} lost: Frame didn't arrive within 300")
     assert '/camera/color/image_raw stopped, restarting every 0.3 s' in out
     wait_for_log(nodes, proc, 'no RealSense device is connected')
     before = images.count()
-    images.wait(before + 10, timeout=10)
+    time.sleep(1.0)
+    assert images.count() == before, 'images were published while unplugged'
+    plugged.write_text(SERIAL)
+    check_image(images.wait(before + 10, timeout=10))
     assert nodes.output(proc).count(f'RealSense {SERIAL} (Intel RealSense D415) streaming') \
         == 2
-    gaps = np.diff(images.arrivals[:])
-    assert before <= 30 and gaps.max() >= 1.2, 'images were published while unplugged'
-    check_image(images.last[-1])
     assert proc.poll() is None
 
 

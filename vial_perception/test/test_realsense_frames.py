@@ -104,6 +104,9 @@ def test_serials_are_normalised_and_chosen_with_a_clear_reason():
     assert frames.normalise_serial(' 0123 ') == '0123' and frames.normalise_serial('') == ''
     with pytest.raises(ValueError, match='serial must be a string'):
         frames.normalise_serial(1.5)
+    # -p serial:=012345678901 (a leading 0) arrives as a float: told to quote it.
+    with pytest.raises(ValueError, match=r'got 12345678901.0 \(quote it'):
+        frames.normalise_serial(12345678901.0)
     connected = [('111', 'Intel RealSense D415'), ('222', 'Intel RealSense D435')]
     assert frames.choose_serial('222', connected) == '222'
     assert frames.choose_serial('', connected[:1]) == '111'

@@ -41,18 +41,17 @@ Faults (none stops the node; a camera reconnect cannot move the arm, so retrying
 """
 
 import threading
-import time
 
 import numpy as np
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, QoSReliabilityPolicy
 from rclpy.time import Time
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from sensor_msgs.msg import CameraInfo, Image
 from vial_common.node_main import run_node
+from vial_common.parameters import declare_read_only
+from vial_common.reconnect import ErrorRepeat, read_with_reconnect
 
 from vial_perception import realsense_frames as frames
 
@@ -82,22 +81,6 @@ class StartupError(RuntimeError):
     """A parameter or a missing library the node cannot start with."""
 
 
-def _descriptor(name, description, bounds):
-    descriptor = ParameterDescriptor(description=description, read_only=True)
-    if name == 'serial':
-        # All-digit serials arrive as integers from the command line: accepted, see
-        # realsense_frames.normalise_serial.
-        descriptor.dynamic_typing = True
-    if bounds is not None:
-        low, high = bounds
-        if isinstance(low, int):
-            descriptor.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
-        else:
-            descriptor.floating_point_range = [
-                FloatingPointRange(from_value=low, to_value=high, step=0.0)]
-    return descriptor
-
-
 def import_library():
     """Import ``pyrealsense2``, or raise StartupError saying how to install it."""
     try:
@@ -122,10 +105,10 @@ class RealsenseCamera(Node):
 
     def __init__(self):
         super().__init__('realsense_camera')
-        for name, (default, description, bounds) in PARAMETERS.items():
-            self.declare_parameter(name, default, _descriptor(name, description, bounds))
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
         try:
+            # All-digit serials arrive as integers from the command line: accepted, see
+            # realsense_frames.normalise_serial.
+            p = declare_read_only(self, PARAMETERS, dynamic_typing=('serial',))
             p['serial'] = frames.normalise_serial(p['serial'])
             frames.check_settings(p['width'], p['height'], p['fps'], p['publish_rate'],
                                   p['frame_timeout'], p['reconnect_period'])
@@ -140,11 +123,10 @@ class RealsenseCamera(Node):
         # The system clock whatever use_sim_time says: a real camera lives in real time.
         self._clock = Clock(clock_type=ClockType.SYSTEM_TIME)
         self._decimator = frames.Decimator(p['publish_rate'], p['fps'])
+        self._timeout_ms = max(1, int(round(p['frame_timeout'] * 1000)))
         self._stop = threading.Event()
-        self._last_error = None
-        self._last_error_at = 0.0
+        self._errors = ErrorRepeat(ERROR_REPEAT)
         self._dropped = 0
-        self._drop_logged_at = None
         self._stamp_source = None
         rate = f"{p['publish_rate']:g} Hz" if 0.0 < p['publish_rate'] < p['fps'] else \
             'every frame'
@@ -164,55 +146,44 @@ class RealsenseCamera(Node):
     # The capture thread ------------------------------------------------------------------
 
     def _run(self):
-        stream = None
-        period = self._p['reconnect_period']
-        timeout_ms = max(1, int(round(self._p['frame_timeout'] * 1000)))
-        try:
-            while not self._stop.is_set():
-                if stream is None:
-                    stream = self._connect()
-                    if stream is None:
-                        self._stop.wait(period)
-                    continue
-                pipeline, serial, info = stream
-                try:
-                    frameset = pipeline.wait_for_frames(timeout_ms)
-                    arrival = self._clock.now().nanoseconds * 1e-9
-                    color = frameset.get_color_frame()
-                    if not color:
-                        raise RuntimeError('the frame set holds no colour frame')
-                    stamp, source = frames.frame_stamp(
-                        color.get_timestamp(), _enum_name(color.get_frame_timestamp_domain()),
-                        arrival)
-                    if not self._decimator.due(stamp):
-                        continue
-                    pixels = np.asanyarray(color.get_data())
-                except Exception as e:  # pyrealsense2 raises RuntimeError
-                    if self._stop.is_set():
-                        break
-                    self.get_logger().error(
-                        f'RealSense {serial} lost: {e}; {frames.IMAGE_TOPIC} stopped, '
-                        f'restarting every {period:g} s')
-                    self._release(pipeline, serial)
-                    stream = None
-                    self._stop.wait(period)
-                    continue
-                try:
-                    rgb = frames.check_color_frame(pixels, self._p['width'], self._p['height'])
-                except frames.FrameError as e:
-                    self._drop(serial, e)
-                    continue
-                if source != self._stamp_source:
-                    self._stamp_source = source
-                    self.get_logger().info(
-                        f'RealSense {serial}: frames stamped with the '
-                        + ('device timestamp (system clock domain)' if source == 'device'
-                           else 'arrival time (the device stamp is not on the system clock)'))
-                if not self._stop.is_set():
-                    self._publish(rgb, stamp, info)
-        finally:
-            if stream is not None:
-                self._release(stream[0], stream[1])
+        for (_, serial, info), frame in read_with_reconnect(
+                self._stop, self._p['reconnect_period'], self._connect, self._read,
+                lambda stream: self._release(*stream[:2]), self._lost):
+            if frame is None:
+                continue                    # not due (publish_rate)
+            pixels, stamp, source = frame
+            try:
+                rgb = frames.check_color_frame(pixels, self._p['width'], self._p['height'])
+            except frames.FrameError as e:
+                self._drop(serial, e)
+                continue
+            if source != self._stamp_source:
+                self._stamp_source = source
+                self.get_logger().info(
+                    f'RealSense {serial}: frames stamped with the '
+                    + ('device timestamp (system clock domain)' if source == 'device'
+                       else 'arrival time (the device stamp is not on the system clock)'))
+            if not self._stop.is_set():
+                self._publish(rgb, stamp, info)
+
+    def _read(self, stream):
+        """(pixels, stamp [s], stamp source) of the next frame, None when it is not due;
+        raises (pyrealsense2: RuntimeError) when the camera is lost."""
+        frameset = stream[0].wait_for_frames(self._timeout_ms)
+        arrival = self._clock.now().nanoseconds * 1e-9
+        color = frameset.get_color_frame()
+        if not color:
+            raise RuntimeError('the frame set holds no colour frame')
+        stamp, source = frames.frame_stamp(
+            color.get_timestamp(), _enum_name(color.get_frame_timestamp_domain()), arrival)
+        if not self._decimator.due(stamp):
+            return None
+        return np.asanyarray(color.get_data()), stamp, source
+
+    def _lost(self, stream, error):
+        self.get_logger().error(
+            f'RealSense {stream[1]} lost: {error}; {frames.IMAGE_TOPIC} stopped, restarting '
+            f"every {self._p['reconnect_period']:g} s")
 
     def _connect(self):
         """Start the pipeline; (pipeline, serial, CameraInfo), or None with the reason logged."""
@@ -231,9 +202,9 @@ class RealsenseCamera(Node):
         except LookupError as e:
             self._error(f'{e}; {retry}')
             return None
-        pipeline = rs.pipeline()
         started = False
         try:
+            pipeline = rs.pipeline()
             config = rs.config()
             config.enable_device(serial)
             config.enable_stream(rs.stream.color, p['width'], p['height'], rs.format.rgb8,
@@ -256,7 +227,7 @@ class RealsenseCamera(Node):
                         f"rgb8 at {p['fps']} Hz: {e} (rs-enumerate-devices lists the modes "
                         f'it has); {retry}')
             return None
-        self._last_error = None
+        self._errors.clear()
         self._decimator.reset()
         info = CameraInfo()
         info.width, info.height = fields['width'], fields['height']
@@ -280,20 +251,14 @@ class RealsenseCamera(Node):
 
     def _error(self, text):
         """Log a connection error, again only when it changed or ERROR_REPEAT has passed."""
-        now = time.monotonic()
-        if text != self._last_error or now - self._last_error_at >= ERROR_REPEAT:
+        if self._errors.due(text):
             self.get_logger().error(text)
-            self._last_error = text
-            self._last_error_at = now
 
     def _drop(self, serial, error):
         self._dropped += 1
-        now = time.monotonic()
-        if self._drop_logged_at is None or now - self._drop_logged_at >= DROP_LOG_PERIOD:
-            self.get_logger().error(
-                f'RealSense {serial}: frame dropped, not published ({error}); '
-                f'{self._dropped} dropped so far')
-            self._drop_logged_at = now
+        self.get_logger().error(
+            f'RealSense {serial}: frame dropped, not published ({error}); {self._dropped} '
+            'dropped so far', throttle_duration_sec=DROP_LOG_PERIOD)
 
     def _publish(self, rgb, stamp, info):
         image = Image()
@@ -311,8 +276,8 @@ class RealsenseCamera(Node):
 
 def main(args=None):
     """Run the camera driver until Ctrl-C."""
-    run_node(RealsenseCamera, 'realsense_camera', (StartupError, ParameterException),
-             num_threads=2, close=lambda node: node.close(), args=args)
+    run_node(RealsenseCamera, 'realsense_camera', StartupError, num_threads=2,
+             close=lambda node: node.close(), args=args)
 
 
 if __name__ == '__main__':

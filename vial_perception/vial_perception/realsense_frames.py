@@ -45,7 +45,9 @@ def normalise_serial(value):
     as one) becomes its digits, and a leading '_' (realsense-ros's way to keep digits a
     string) is dropped."""
     if isinstance(value, bool) or not isinstance(value, (str, int)):
-        raise ValueError(f'parameter serial must be a string, got {value!r}')
+        # A serial with a leading 0 reaches us as a float: -p serial:=012345678901 is 1.2e10.
+        raise ValueError(f'parameter serial must be a string, got {value!r} (quote it: -p '
+                         'serial:="\'<serial>\'")')
     text = str(value).strip()
     return text[1:] if text.startswith('_') else text
 

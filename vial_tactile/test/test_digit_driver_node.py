@@ -173,22 +173,25 @@ def test_a_missing_serial_keeps_the_node_up_until_the_sensor_appears(
 
 
 def test_an_unplugged_sensor_goes_silent_and_streams_again_when_back(
-        nodes, ros_client, fake_env):
-    fake_env.setenv('FAKE_DIGIT_UNPLUG_AFTER', '60')
-    fake_env.setenv('FAKE_DIGIT_REPLUG_AFTER', '1.5')
+        nodes, ros_client, fake_env, tmp_path):
+    plugged = tmp_path / 'serials'
+    plugged.write_text('D20001')
+    fake_env.setenv('FAKE_DIGIT_SERIALS_FILE', str(plugged))
     frames = Frames(ros_client.node, '/digit/left/image_raw')
     proc = nodes.start('vial_tactile', 'digit_driver',
                        params={'side': 'left', 'serial': 'D20001', 'reconnect_period': 0.3})
+    frames.wait(10)
+    plugged.write_text('')
     out = wait_for_log(nodes, proc, 'DIGIT D20001 lost: Unable to grab frame from D20001')
     assert '/digit/left/image_raw stopped, reopening every 0.3 s' in out
-    # While unplugged it is not found, and says so; then it is reopened.
+    # While unplugged it is not found, and says so, and nothing is published.
     wait_for_log(nodes, proc, 'DIGIT D20001 is not connected (connected DIGITs: none)')
     before = frames.count()
-    frames.wait(before + 10, timeout=10)
+    time.sleep(1.0)
+    assert frames.count() == before, 'frames were published while unplugged'
+    plugged.write_text('D20001')
+    check_frame(frames.wait(before + 10, timeout=10), 'left')
     assert nodes.output(proc).count('DIGIT D20001 open') == 2
-    gaps = np.diff(frames.arrivals[:])
-    assert before <= 60 and gaps.max() >= 1.2, 'frames were published while unplugged'
-    check_frame(frames.last[-1], 'left')
     assert proc.poll() is None
 
 
@@ -216,7 +219,9 @@ def test_a_missing_library_or_bad_parameter_is_fatal_with_exit_2(nodes, fake_env
     no_side = nodes.start('vial_tactile', 'digit_driver')
     bad_rate = nodes.start('vial_tactile', 'digit_driver', params={'side': 'left',
                                                                    'rate': 45.0})
-    for proc in (missing, no_side, bad_rate):
+    # An integer for a double (YAML reads 60 as one), refused by rclpy: named, with the fix.
+    int_rate = nodes.start('vial_tactile', 'digit_driver', params={'side': 'left', 'rate': 60})
+    for proc in (missing, no_side, bad_rate, int_rate):
         assert proc.wait(20) == 2
     out = nodes.output(missing)
     assert ('[FATAL]' in out and 'cannot start: digit_interface is not installed: pip install '
@@ -226,3 +231,6 @@ def test_a_missing_library_or_bad_parameter_is_fatal_with_exit_2(nodes, fake_env
         nodes.output(no_side)
     assert 'cannot start: parameter rate must be one of 60, 30 Hz at QVGA' in \
         nodes.output(bad_rate)
+    assert "cannot start: parameter rate refused: Trying to set parameter 'rate' to '60' of " \
+        "type 'INTEGER', expecting type 'DOUBLE' (write a double, e.g. 60.0)" in \
+        nodes.output(int_rate)

@@ -28,16 +28,15 @@ Faults (none stops the node; a sensor reconnect cannot move the arm, so retrying
 """
 
 import threading
-import time
 
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, QoSReliabilityPolicy
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from sensor_msgs.msg import Image
 from vial_common.node_main import run_node
+from vial_common.parameters import declare_read_only
+from vial_common.reconnect import ErrorRepeat, read_with_reconnect
 
 from vial_tactile import digit_frames
 
@@ -67,18 +66,6 @@ class StartupError(RuntimeError):
     """A parameter or a missing library the node cannot start with."""
 
 
-def _descriptor(description, bounds):
-    descriptor = ParameterDescriptor(description=description, read_only=True)
-    if bounds is not None:
-        low, high = bounds
-        if isinstance(low, int):
-            descriptor.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
-        else:
-            descriptor.floating_point_range = [
-                FloatingPointRange(from_value=low, to_value=high, step=0.0)]
-    return descriptor
-
-
 def import_library():
     """Import ``digit_interface``, or raise StartupError saying how to install it."""
     try:
@@ -100,10 +87,8 @@ class DigitDriver(Node):
 
     def __init__(self):
         super().__init__('digit_driver')
-        for name, (default, description, bounds) in PARAMETERS.items():
-            self.declare_parameter(name, default, _descriptor(description, bounds))
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
         try:
+            p = declare_read_only(self, PARAMETERS)
             self._size = digit_frames.check_settings(
                 p['side'], p['resolution'], p['rate'], p['intensity'], p['reconnect_period'])
         except ValueError as e:
@@ -119,10 +104,8 @@ class DigitDriver(Node):
         # The system clock whatever use_sim_time says: a real sensor lives in real time.
         self._clock = Clock(clock_type=ClockType.SYSTEM_TIME)
         self._stop = threading.Event()
-        self._last_error = None
-        self._last_error_at = 0.0
+        self._errors = ErrorRepeat(ERROR_REPEAT)
         self._dropped = 0
-        self._drop_logged_at = None
         if self._size != digit_frames.CONTRACT_SIZE:
             self.get_logger().warning(
                 f'{p["resolution"]} frames are {self._size[0]} x {self._size[1]} px; the '
@@ -144,41 +127,29 @@ class DigitDriver(Node):
     # The capture thread ------------------------------------------------------------------
 
     def _run(self):
-        device = None
-        period = self._p['reconnect_period']
-        try:
-            while not self._stop.is_set():
-                if device is None:
-                    device = self._connect()
-                    if device is None:
-                        self._stop.wait(period)
-                    continue
-                try:
-                    raw = device.get_frame(transpose=True)
-                    if raw is None:
-                        raise RuntimeError('the library returned no frame')
-                except Exception as e:  # the library raises a plain Exception
-                    if self._stop.is_set():
-                        break
-                    self.get_logger().error(
-                        f'DIGIT {device.serial} lost: {e}; {self._topic} stopped, reopening '
-                        f'every {period:g} s')
-                    self._release(device)
-                    device = None
-                    self._stop.wait(period)
-                    continue
-                stamp = self._clock.now().to_msg()
-                try:
-                    rgb = digit_frames.to_sim_layout(raw, *self._size,
-                                                     rotate_180=self._p['rotate_180'])
-                except digit_frames.FrameError as e:
-                    self._drop(device.serial, e)
-                    continue
-                if not self._stop.is_set():
-                    self._publish(rgb, stamp)
-        finally:
-            if device is not None:
-                self._release(device)
+        for device, (raw, stamp) in read_with_reconnect(
+                self._stop, self._p['reconnect_period'], self._connect, self._read,
+                self._release, self._lost):
+            try:
+                rgb = digit_frames.to_sim_layout(raw, *self._size,
+                                                 rotate_180=self._p['rotate_180'])
+            except digit_frames.FrameError as e:
+                self._drop(device.serial, e)
+                continue
+            if not self._stop.is_set():
+                self._publish(rgb, stamp)
+
+    def _read(self, device):
+        """The next raw frame and its stamp (the arrival); raises when the sensor is lost."""
+        raw = device.get_frame(transpose=True)  # raises a plain Exception when read() fails
+        if raw is None:
+            raise RuntimeError('the library returned no frame')
+        return raw, self._clock.now().to_msg()
+
+    def _lost(self, device, error):
+        self.get_logger().error(
+            f'DIGIT {device.serial} lost: {error}; {self._topic} stopped, reopening every '
+            f"{self._p['reconnect_period']:g} s")
 
     def _connect(self):
         """Open the configured DIGIT; None (the reason logged) when it cannot be opened."""
@@ -206,7 +177,7 @@ class DigitDriver(Node):
                 self._release(device)
             self._error(f'cannot open DIGIT {serial}: {e}; {retry}')
             return None
-        self._last_error = None
+        self._errors.clear()
         revision = getattr(device, 'revision', '?')
         self.get_logger().info(
             f'DIGIT {serial} open ({getattr(device, "dev_name", "?")}, revision {revision}): '
@@ -226,20 +197,14 @@ class DigitDriver(Node):
 
     def _error(self, text):
         """Log a connection error, again only when it changed or ERROR_REPEAT has passed."""
-        now = time.monotonic()
-        if text != self._last_error or now - self._last_error_at >= ERROR_REPEAT:
+        if self._errors.due(text):
             self.get_logger().error(text)
-            self._last_error = text
-            self._last_error_at = now
 
     def _drop(self, serial, error):
         self._dropped += 1
-        now = time.monotonic()
-        if self._drop_logged_at is None or now - self._drop_logged_at >= DROP_LOG_PERIOD:
-            self.get_logger().error(
-                f'DIGIT {serial}: frame dropped, not published ({error}); {self._dropped} '
-                'dropped so far')
-            self._drop_logged_at = now
+        self.get_logger().error(
+            f'DIGIT {serial}: frame dropped, not published ({error}); {self._dropped} dropped '
+            'so far', throttle_duration_sec=DROP_LOG_PERIOD)
 
     def _publish(self, rgb, stamp):
         msg = Image()
@@ -254,7 +219,7 @@ class DigitDriver(Node):
 
 def main(args=None):
     """Run the driver until Ctrl-C."""
-    run_node(DigitDriver, 'digit_driver', (StartupError, ParameterException), num_threads=2,
+    run_node(DigitDriver, 'digit_driver', StartupError, num_threads=2,
              close=lambda node: node.close(), args=args)
 
 

@@ -18,8 +18,9 @@ environment of the process:
 ``FAKE_RS_SERIALS``
     comma-separated serials connected (default ``123456789012``).
 ``FAKE_RS_SERIALS_FILE``
-    if set, the serials are read from this file at every ``query_devices`` / ``start``
-    instead (a test can plug a camera in); no file = none.
+    if set, the serials are read from this file at every ``query_devices``, ``start`` and
+    ``wait_for_frames`` instead (a test can plug a camera in and out); no file = none. A
+    camera unplugged while streaming: ``wait_for_frames`` waits out its timeout and raises.
 ``FAKE_RS_NAME``
     the device name (default ``Intel RealSense D415``).
 ``FAKE_RS_INTRINSICS``
@@ -27,11 +28,6 @@ environment of the process:
 ``FAKE_RS_DISTORTION``, ``FAKE_RS_COEFFS``
     the distortion model name (default ``inverse_brown_conrady``) and its five coefficients
     (default all 0).
-``FAKE_RS_UNPLUG_AFTER``
-    after this many frames (of the process) the camera is unplugged: ``wait_for_frames``
-    waits out its timeout and raises, and the serial is gone from ``query_devices``...
-``FAKE_RS_REPLUG_AFTER``
-    ...for this many seconds (default: for good). It is unplugged once only.
 ``FAKE_RS_FRAME_SIZE``
     ``WxH``: every frame has this size, whatever was asked (a misbehaving device).
 ``FAKE_RS_TIMESTAMP_DOMAIN``
@@ -97,11 +93,9 @@ class timestamp_domain(enum.Enum):
 
 _lock = threading.Lock()
 _frames_made = 0
-_unplugged_at = None
-_unplug_done = False
 
 
-def _listed():
+def _connected():
     path = os.environ.get('FAKE_RS_SERIALS_FILE')
     if path:
         try:
@@ -114,33 +108,10 @@ def _listed():
     return [s.strip() for s in text.replace('\n', ',').split(',') if s.strip()]
 
 
-def _unplugged():
-    global _unplugged_at
-    with _lock:
-        if _unplugged_at is None:
-            return False
-        replug = os.environ.get('FAKE_RS_REPLUG_AFTER')
-        if replug and time.monotonic() - _unplugged_at >= float(replug):
-            _unplugged_at = None
-            return False
-        return True
-
-
-def _connected():
-    return [] if _unplugged() else _listed()
-
-
 def _next_frame_number():
-    """Count a frame; its number, or None when the camera is unplugged now."""
-    global _frames_made, _unplugged_at, _unplug_done
-    if _unplugged():
-        return None
-    limit = os.environ.get('FAKE_RS_UNPLUG_AFTER')
+    """Count a frame; return its number."""
+    global _frames_made
     with _lock:
-        if limit and not _unplug_done and _frames_made >= int(limit):
-            _unplug_done = True
-            _unplugged_at = time.monotonic()
-            return None
         _frames_made += 1
         return _frames_made
 
@@ -402,10 +373,10 @@ class pipeline:
         if self._next > now:
             time.sleep(self._next - now)
         self._next = max(self._next + 1.0 / prof.fps(), time.monotonic() - 1.0 / prof.fps())
-        number = _next_frame_number()
-        if number is None or self._serial not in _connected():
+        if self._serial not in _connected():
             time.sleep(timeout_ms / 1000.0)
             raise RuntimeError(f"Frame didn't arrive within {timeout_ms}")
+        number = _next_frame_number()
         size = os.environ.get('FAKE_RS_FRAME_SIZE')
         width, height = ((int(v) for v in size.lower().split('x')) if size
                          else (prof.width(), prof.height()))

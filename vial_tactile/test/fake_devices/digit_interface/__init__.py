@@ -15,12 +15,9 @@ environment of the process:
     comma-separated serials that are "connected" (default ``D20001``).
 ``FAKE_DIGIT_SERIALS_FILE``
     if set, the serials are read from this file (comma or newline separated) at every
-    ``list_digits`` call instead, so that a test can plug a sensor in; no file = none.
-``FAKE_DIGIT_UNPLUG_AFTER``
-    after this many frames (of the process) the sensor is unplugged: ``get_frame`` raises as
-    the real one does when ``read()`` fails, and the serial is gone from ``list_digits``...
-``FAKE_DIGIT_REPLUG_AFTER``
-    ...for this many seconds (default: for good). It is unplugged once only.
+    ``list_digits`` and ``get_frame`` call instead, so that a test can plug a sensor in and
+    out; no file = none. A sensor unplugged while streaming: ``get_frame`` raises as the real
+    one does when ``read()`` fails.
 ``FAKE_DIGIT_FRAME_SIZE``
     ``WxH``: every frame has this size, whatever the resolution (a misbehaving device).
 ``FAKE_DIGIT_REVISION``

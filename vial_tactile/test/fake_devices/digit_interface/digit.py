@@ -106,10 +106,10 @@ class Digit(DigitDefaults):
         if self._next_frame > now:
             time.sleep(self._next_frame - now)
         self._next_frame = max(self._next_frame + period, time.monotonic() - period)
-        index = _state.next_frame_index()
-        if index is None:
+        if self.serial not in _state.connected_serials():
             logger.error(f'Cannot retrieve frame data from {self.serial}, is DIGIT device open?')
             raise Exception(f'Unable to grab frame from {self.serial} - {self.dev_name}!')
+        index = _state.next_frame_index()
         size = os.environ.get('FAKE_DIGIT_FRAME_SIZE')
         if size:
             width, height = (int(v) for v in size.lower().split('x'))
