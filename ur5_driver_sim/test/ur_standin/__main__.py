@@ -29,6 +29,8 @@ import threading
 import time
 
 HERE = pathlib.Path(__file__).resolve().parent
+# One software-rendering thread: the other core is the control loop's and the graph's.
+os.environ.setdefault('LP_NUM_THREADS', '1')
 sys.path[:0] = [str(HERE.parent)]
 
 import numpy as np  # noqa: E402
@@ -121,7 +123,7 @@ class CameraPublisher:
         import rclpy
         from rclpy.qos import QoSProfile, QoSReliabilityPolicy
         from sensor_msgs.msg import CameraInfo, Image
-        from ur5_driver_sim.bridge_messages import camera_info_msg, image_msg
+        from ur5_driver_sim.bridge_messages import camera_info_msg, image_msg, stamp_of
         rclpy.init()
         self._rclpy = rclpy
         self.node = rclpy.create_node('camera_standin')
@@ -129,10 +131,12 @@ class CameraPublisher:
         self._image = self.node.create_publisher(Image, '/camera/color/image_raw', frames)
         self._info = self.node.create_publisher(CameraInfo, '/camera/color/camera_info',
                                                 frames)
-        self._image_msg, self._info_msg = image_msg, camera_info_msg
+        self._image_msg, self._info_msg, self._stamp_of = image_msg, camera_info_msg, stamp_of
 
-    def __call__(self, rgb, k):
-        stamp = self.node.get_clock().now().to_msg()
+    def __call__(self, rgb, k, exposure):
+        # Stamped with the instant the frame shows (as a camera stamps its exposure), not
+        # the later one of its publication: the detector pairs it with the TCP pose then.
+        stamp = self._stamp_of(exposure)
         image = self._image_msg(rgb, stamp, 'camera_color_optical_frame')
         self._image.publish(image)
         self._info.publish(self._info_msg(k, image.header, image.width, image.height))

@@ -37,11 +37,13 @@ Time: the controller's clock is the cell's simulated time, stepped at 125 Hz of 
 (real time, as a real controller; slower when the host cannot keep up). Camera frames (the
 wrist RealSense's stand-in) are rendered in a thread of their own, from a copy of the cell's
 state taken at the frame's tick, with a renderer of that thread (about 65 ms a frame here:
-inline, it would stall the 125 Hz loop, and RTDE with it).
+inline, it would stall the 125 Hz loop, and RTDE with it). ``on_camera(rgb, intrinsics,
+wall_time)`` gets the wall time of that tick, the frame's exposure.
 """
 
 import collections
 import math
+import os
 import threading
 import time
 
@@ -385,6 +387,7 @@ class ControllerStandin:
                 self._next_camera = time.monotonic() + 1.0 / self._camera_rate
                 with self._lock:
                     mujoco.mj_copyData(self._frame_data, self.cell.model, self.cell.data)
+                self._frame_time = time.time()     # the frame shows the cell at this instant
                 self._frame_due.set()
             next_tick += CONTROL_PERIOD
             delay = next_tick - time.monotonic()
@@ -396,6 +399,10 @@ class ControllerStandin:
     def _render_loop(self):
         """Render each frame copied by the control loop and hand it to ``on_camera``."""
         from ur5_driver_sim import cell_model
+        # The camera is worth less than the 125 Hz loop: this thread, and the renderer's
+        # worker threads it starts (Mesa's llvmpipe inherits the nice value), yield to it.
+        # Seen on the loaded 2-core host: RTDE silent for 0.7 s while a frame rendered.
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
         k = self.cell.camera_intrinsics()
         renderer = mujoco.Renderer(self.cell.model, k['height'], k['width'])
         option = mujoco.MjvOption()
@@ -410,7 +417,7 @@ class ControllerStandin:
                 rgb = renderer.render()
                 self._frame_due.clear()
                 if self._on_camera is not None:
-                    self._on_camera(rgb, k)
+                    self._on_camera(rgb, k, self._frame_time)
         finally:
             renderer.close()
 

@@ -35,9 +35,12 @@ class StandinProcess:
 
     def start(self):
         log = open(self.log_path, 'w') if self.log_path else subprocess.DEVNULL
+        from vial_insertion.system import parent_death_signal
+        # A test runner killed outright must not leave the stand-in holding its address.
         self.proc = subprocess.Popen([sys.executable, '-u', str(HERE), self.host, *self._args],
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     text=True, start_new_session=True)
+                                     text=True, start_new_session=True,
+                                     preexec_fn=parent_death_signal(signal.SIGTERM))
         deadline = time.monotonic() + self._timeout
         lines = []
         while time.monotonic() < deadline:

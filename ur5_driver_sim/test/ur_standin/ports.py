@@ -16,6 +16,15 @@ import socket
 import threading
 
 
+def close_socket(sock):
+    """Shut a socket down both ways and close it (a peer blocked in recv sees the end)."""
+    try:
+        sock.shutdown(socket.SHUT_RDWR)
+    except OSError:
+        pass
+    sock.close()
+
+
 class LineServer:
     """A loopback TCP server running ``serve(sock)`` for each client in its own thread."""
 
@@ -50,11 +59,7 @@ class LineServer:
         with self._lock:
             clients, self._clients = self._clients, []
         for sock in clients:
-            try:
-                sock.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
-            sock.close()
+            close_socket(sock)
 
     def _accept(self):
         while self._running:

@@ -25,6 +25,8 @@ import socket
 import struct
 import threading
 
+from ur_standin.ports import close_socket, LineServer
+
 HEADER = struct.Struct('>HB')
 
 # The RTDE guide's field types and their struct codes.
@@ -86,6 +88,17 @@ V_START = 83
 V_PAUSE = 80
 
 
+def read_exactly(sock, n):
+    """``n`` bytes from ``sock``; ConnectionError when the peer closes first."""
+    data = b''
+    while len(data) < n:
+        chunk = sock.recv(n - len(data))
+        if not chunk:
+            raise ConnectionError('client closed')
+        data += chunk
+    return data
+
+
 def packet(kind, payload=b''):
     """One RTDE package: header and payload."""
     return HEADER.pack(len(payload) + HEADER.size, kind) + payload
@@ -138,7 +151,7 @@ class RtdeClientSession:
             self.sock.sendall(data)
 
 
-class RtdeServer:
+class RtdeServer(LineServer):
     """Accepts RTDE clients on ``host``:30004 and streams ``state()`` to each started one.
 
     ``state()`` returns a dict of output name -> value (a list for vectors); ``on_inputs``
@@ -148,50 +161,19 @@ class RtdeServer:
 
     def __init__(self, host, state, on_inputs, version=(3, 15, 8, 106339), port=30004,
                  log=None):
-        self.host = host
-        self.port = port
+        super().__init__(host, port, 'rtde')
         self._state = state
         self._on_inputs = on_inputs
         self.version = tuple(version)
         self._log = log or (lambda message: None)
         self._sessions = []
-        self._lock = threading.Lock()
-        self._listener = None
-        self._running = False
         self.input_names_seen = []    # every input recipe, in the order clients set them up
-
-    # Life ------------------------------------------------------------------------------
-
-    def start(self):
-        self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self._listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._listener.bind((self.host, self.port))
-        self._listener.listen(8)
-        self._running = True
-        threading.Thread(target=self._accept, name='rtde-accept', daemon=True).start()
-
-    def stop(self):
-        self._running = False
-        if self._listener is not None:
-            try:
-                # shutdown() wakes the accept() blocked on it; close() alone does not on
-                # Linux, and the port would stay bound until one more client came.
-                self._listener.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
-            self._listener.close()
-        self.drop_clients()
 
     def drop_clients(self):
         """Close every client connection (a cable pulled, a controller rebooting)."""
         with self._lock:
-            sessions, self._sessions = self._sessions, []
-        for session in sessions:
-            try:
-                session.sock.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
-            session.sock.close()
+            self._sessions = []        # no package goes out to a closed client
+        super().drop_clients()
 
     @property
     def client_count(self):
@@ -216,6 +198,7 @@ class RtdeServer:
             except (OSError, struct.error) as e:
                 self._log(f'rtde: dropping {session.address}: {e}')
                 self._forget(session)
+                close_socket(session.sock)   # its serve() ends on the closed socket
 
     def send_message(self, text, source='standin', level=1):
         """A text message (``M``) to every started client."""
@@ -231,47 +214,24 @@ class RtdeServer:
 
     # Connections -----------------------------------------------------------------------
 
-    def _accept(self):
-        while self._running:
-            try:
-                sock, address = self._listener.accept()
-            except OSError:
-                return
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            session = RtdeClientSession(sock, address)
-            with self._lock:
-                self._sessions.append(session)
-            threading.Thread(target=self._serve, args=(session,), name='rtde-client',
-                             daemon=True).start()
+    def serve(self, sock):
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        session = RtdeClientSession(sock, sock.getpeername())
+        with self._lock:
+            self._sessions.append(session)
+        try:
+            while self._running:
+                size, kind = HEADER.unpack(read_exactly(sock, HEADER.size))
+                self._handle(session, kind, read_exactly(sock, size - HEADER.size))
+        except (ConnectionError, struct.error):
+            pass
+        finally:
+            self._forget(session)
 
     def _forget(self, session):
         with self._lock:
             if session in self._sessions:
                 self._sessions.remove(session)
-        try:
-            session.sock.close()
-        except OSError:
-            pass
-
-    def _read(self, sock, n):
-        data = b''
-        while len(data) < n:
-            chunk = sock.recv(n - len(data))
-            if not chunk:
-                raise ConnectionError('client closed')
-            data += chunk
-        return data
-
-    def _serve(self, session):
-        try:
-            while self._running:
-                size, kind = HEADER.unpack(self._read(session.sock, HEADER.size))
-                payload = self._read(session.sock, size - HEADER.size)
-                self._handle(session, kind, payload)
-        except (OSError, ConnectionError, struct.error):
-            pass
-        finally:
-            self._forget(session)
 
     def _handle(self, session, kind, payload):
         if kind == V_REQUEST_PROTOCOL_VERSION:
