@@ -109,6 +109,16 @@ class Arm:
         self.heartbeats.publish(msg)
 
 
+def moving(standin, nodes, ros_client, **params):
+    """A ready bridge on ``standin``, a slow move 10 cm up under way: (bridge, arm, handle)."""
+    bridge = start_bridge(nodes, standin.host, **params)
+    wait_ready(bridge)
+    arm = Arm(ros_client)
+    handle = arm.send(dz=0.1, speed=0.02)
+    time.sleep(0.5)
+    return bridge, arm, handle
+
+
 def wait_ready(proc):
     wait_log(proc, 'control script running')
     wait_log(proc, 'gripper active')
@@ -164,14 +174,20 @@ class TestOneCell:
         for _ in range(5):
             arm.beat()
             time.sleep(0.02)
+        z0 = arm.pose().position.z
         handle = arm.send(dz=-0.05, speed=0.01, guarded=True)
         for _ in range(25):                      # a monitor acknowledging for 0.5 s
             arm.beat()
             time.sleep(0.02)
+        z_stop = arm.pose().position.z
         ros_client.call(arm.stop_client, Trigger.Request())
         result = arm.result(handle)
         assert result.error_code == ERROR_STOPPED, result.message
-        assert result.final_pose.position.z > arm.pose().position.z - 0.001
+        # It had moved down, and stopped within a millimetre of where the stop was asked,
+        # far short of its goal 5 cm below.
+        assert z0 - z_stop > 0.002
+        assert abs(result.final_pose.position.z - z_stop) < 0.001
+        assert result.final_pose.position.z > z0 - 0.04
         # Now a monitor that stops acknowledging: the bridge stops the arm by itself.
         handle = arm.send(dz=-0.05, speed=0.01, guarded=True)
         arm.beat()
@@ -200,11 +216,7 @@ def test_unreachable_at_start_then_the_controller_comes(nodes, ros_client):
 
 def test_a_protective_stop_aborts_the_move_and_nothing_resumes(own, ros_client):
     standin, nodes = own
-    bridge = start_bridge(nodes, standin.host)
-    wait_ready(bridge)
-    arm = Arm(ros_client)
-    handle = arm.send(dz=0.1, speed=0.02)
-    time.sleep(0.5)
+    bridge, arm, handle = moving(standin, nodes, ros_client)
     standin.request('protective_stop')
     result = arm.result(handle)
     assert not result.success and 'PROTECTIVE_STOP' in result.message, result.message
@@ -217,11 +229,7 @@ def test_a_protective_stop_aborts_the_move_and_nothing_resumes(own, ros_client):
 
 def test_an_emergency_stop_aborts_the_move(own, ros_client):
     standin, nodes = own
-    bridge = start_bridge(nodes, standin.host)
-    wait_ready(bridge)
-    arm = Arm(ros_client)
-    handle = arm.send(dz=0.1, speed=0.02)
-    time.sleep(0.5)
+    bridge, arm, handle = moving(standin, nodes, ros_client)
     standin.request('emergency_stop')
     result = arm.result(handle)
     assert not result.success and 'EMERGENCY_STOP' in result.message, result.message
@@ -231,33 +239,25 @@ def test_an_emergency_stop_aborts_the_move(own, ros_client):
 def test_a_lost_connection_aborts_the_move_and_the_bridge_reconnects_without_moving(
         own, ros_client):
     standin, nodes = own
-    bridge = start_bridge(nodes, standin.host)
-    wait_ready(bridge)
-    arm = Arm(ros_client)
-    handle = arm.send(dz=0.1, speed=0.02)
-    time.sleep(0.5)
+    bridge, arm, handle = moving(standin, nodes, ros_client)
     standin.request('offline', seconds=3.0)
     result = arm.result(handle)
     assert not result.success and 'no RTDE data' in result.message, result.message
     stopped_at = standin.request('truth')['time']
     before = [c for c in standin.request('commands')['commands'] if c[1] == 'moveL']
     wait_log(bridge, 'RTDE receive connected', timeout=30, count=2)
-    time.sleep(2.0)
+    wait_log(bridge, 'control script running', timeout=30, count=2)
+    wait_log(bridge, 'gripper active', timeout=30, count=2)
+    time.sleep(1.0)
     after = [c for c in standin.request('commands')['commands'] if c[1] == 'moveL']
     assert after == before, 'a move was sent after the reconnection'
     assert standin.request('truth')['time'] > stopped_at
-    assert bridge.poll() is None
-    # Not asserted: that a new goal runs afterwards. The control interface's reconnection
-    # after a dropped link was not seen to finish against the stand-in (issue note).
+    assert arm.move(dz=0.01).success          # a new goal runs once it is back
 
 
 def test_a_lagging_stream_stops_the_move(own, ros_client):
     standin, nodes = own
-    bridge = start_bridge(nodes, standin.host)
-    wait_ready(bridge)
-    arm = Arm(ros_client)
-    handle = arm.send(dz=0.1, speed=0.02)
-    time.sleep(0.5)
+    bridge, arm, handle = moving(standin, nodes, ros_client)
     standin.request('lag', seconds=0.4)
     result = arm.result(handle)
     assert not result.success and 'no RTDE data' in result.message, result.message
@@ -275,3 +275,13 @@ def test_a_gripper_that_does_not_activate_keeps_everything_still(own, ros_client
     assert not response.success and 'not active' in response.message
     assert not any(c[1] == 'moveL' for c in standin.request('commands')['commands'])
     assert math.isfinite(arm.pose().position.z) and bridge.poll() is None
+
+
+@pytest.mark.parametrize('name, value', [
+    ('gripper.speed_default', 5.0), ('rtde_frequency', 0.0), ('heartbeat_timeout', -1.0),
+    ('max_tool_speed', 2.0), ('payload_cog', '[0.0, 0.1]'), ('robot_ip', "''")])
+def test_a_bad_parameter_stops_the_start_naming_it(nodes, name, value):
+    bridge = start_bridge(nodes, standin_address(61), **{name: value})
+    assert bridge.wait(timeout=20) == 2
+    log = log_text(bridge)
+    assert 'cannot start' in log and name.split('.')[-1] in log, log

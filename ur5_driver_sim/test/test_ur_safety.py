@@ -419,3 +419,15 @@ def test_tracker_holds_goal_after_end():
     short = _pose_at(0.4, 0.1, 0.251)                 # 1 mm above the goal
     twist = tracker.twist(t, short)
     assert twist[2] == pytest.approx(-tracker.gain * 0.001)
+
+
+def test_path_fraction_of_a_free_move():
+    start = pose_from_ur_vector([-0.4, -0.1, 0.45, math.pi, 0.0, 0.0])
+    goal = pose_from_ur_vector([-0.4, -0.1, 0.35, math.pi, 0.0, 0.0])
+    half = pose_from_ur_vector([-0.4, -0.09, 0.40, math.pi, 0.0, 0.0])   # off the line
+    assert ur_safety.path_fraction(start, goal, start) == 0.0
+    assert ur_safety.path_fraction(start, goal, half) == pytest.approx(0.5)
+    assert ur_safety.path_fraction(start, goal, goal) == pytest.approx(1.0)
+    assert ur_safety.path_fraction(start, goal, pose_from_ur_vector(
+        [-0.4, -0.1, 0.30, math.pi, 0.0, 0.0])) == 1.0          # overshoot clamps
+    assert ur_safety.path_fraction(start, start, goal) == 1.0   # a move of no length

@@ -1,10 +1,11 @@
-"""ROS messages of the bridge, built the same way by every backend (and the stand-ins).
+"""What every backend of the bridge shares: its messages' layouts and the gripper service.
 
-The mujoco and urscript backends publish the same topics with the same layouts; these helpers
-are the one place those layouts are written.
+The mujoco and urscript backends publish the same topics with the same layouts and answer
+``/ur5/gripper`` the same way; these helpers are the one place both are written.
 """
 
 import math
+import threading
 
 import numpy as np
 
@@ -94,3 +95,47 @@ def gripper_request_error(request):
         return (f'force {request.force:g} N outside {GRIPPER_FORCE[0]:g}-'
                 f'{GRIPPER_FORCE[1]:g} N')
     return None
+
+
+class CommandSlot:
+    """One command at a time: :meth:`claim` is an atomic check-and-set."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self.busy = False
+
+    def claim(self):
+        with self._lock:
+            if self.busy:
+                return False
+            self.busy = True
+            return True
+
+    def release(self):
+        self.busy = False
+
+
+def serve_gripper(request, response, slot, execute, logger, defaults, not_ready=None):
+    """The ``/ur5/gripper`` service of either backend.
+
+    Refuses (``success`` false, the reason, a log line) a malformed request, one made while
+    ``not_ready`` says why the gripper cannot move, or one while another runs; otherwise
+    ``execute(width, speed, force, response)`` moves the fingers and fills the response.
+    ``defaults``: (speed [m/s], force [N]) of a request that gives 0.
+    """
+    reason = gripper_request_error(request) or not_ready
+    if reason is None and not slot.claim():
+        reason = 'gripper busy with another command'
+    if reason is not None:
+        response.success = False
+        response.message = reason
+        logger.warn(f'gripper command refused: {reason}')
+        return response
+    try:
+        width = {Gripper.Request.COMMAND_OPEN: GRIPPER_STROKE[1],
+                 Gripper.Request.COMMAND_CLOSE: GRIPPER_STROKE[0]}.get(
+            request.command, request.width)
+        execute(width, request.speed or defaults[0], request.force or defaults[1], response)
+        return response
+    finally:
+        slot.release()

@@ -33,8 +33,8 @@ from vial_common.node_main import run_node
 
 from ur5_driver_sim import arm_controller
 from ur5_driver_sim.bridge_messages import camera_info_msg, GRIPPER_STROKE
-from ur5_driver_sim.bridge_messages import gripper_request_error, image_msg, matrix_of
-from ur5_driver_sim.bridge_messages import pose_msg, seconds_of, stamp_of
+from ur5_driver_sim.bridge_messages import CommandSlot, image_msg, matrix_of
+from ur5_driver_sim.bridge_messages import pose_msg, seconds_of, serve_gripper, stamp_of
 from ur5_driver_sim.cell import Cell
 from ur5_driver_sim.cell_model import DIGIT_SENSORS
 from ur5_driver_sim.scenario import load_scenario, ScenarioError
@@ -217,7 +217,7 @@ class Ur5Bridge(Node):
         self._next_digit = 0.0
         self._next_truth = 0.0
         self._move_goal_active = False
-        self._gripper_busy = False
+        self._gripper_slot = CommandSlot()
 
     def _reset_locked(self, seed):
         with self._lock:
@@ -496,48 +496,30 @@ class Ur5Bridge(Node):
     # /ur5/gripper ----------------------------------------------------------------------
 
     def _on_gripper(self, request, response):
-        reason = gripper_request_error(request)
-        if reason is None:
-            with self._busy_lock:
-                if self._gripper_busy:
-                    reason = 'gripper busy with another command'
-                else:
-                    self._gripper_busy = True
-        if reason is not None:
-            response.success = False
-            response.message = reason
-            self.get_logger().warn(f'gripper command refused: {reason}')
-            return response
-        try:
-            g = self.scenario['gripper']
-            width = {Gripper.Request.COMMAND_OPEN: GRIPPER_STROKE[1],
-                     Gripper.Request.COMMAND_CLOSE: GRIPPER_STROKE[0]}.get(
-                request.command, request.width)
-            speed = request.speed or g['speed_default']
-            force = request.force or g['force_default']
+        g = self.scenario['gripper']
+        return serve_gripper(request, response, self._gripper_slot, self._move_fingers,
+                             self.get_logger(), (g['speed_default'], g['force_default']))
+
+    def _move_fingers(self, width, speed, force, response):
+        with self._lock:
+            self.cell.command_gripper(width, speed, force)
+            deadline = self.cell.time + GRIPPER_STROKE[1] / speed + 1.0
+        while True:
             with self._lock:
-                self.cell.command_gripper(width, speed, force)
-                deadline = self.cell.time + GRIPPER_STROKE[1] / speed + 1.0
-            while True:
-                with self._lock:
-                    state = self.cell.gripper_state()
-                    now = self.cell.time
-                if not state['moving'] or now > deadline:
-                    break
-                time.sleep(0.005)
-            response.width = float(state['width'])
-            response.object_detected = bool(state['object_detected'])
-            response.success = not state['moving']
-            response.message = ('done' if response.success
-                                else 'gripper did not settle in time')
-            return response
-        finally:
-            self._gripper_busy = False
+                state = self.cell.gripper_state()
+                now = self.cell.time
+            if not state['moving'] or now > deadline:
+                break
+            time.sleep(0.005)
+        response.width = float(state['width'])
+        response.object_detected = bool(state['object_detected'])
+        response.success = not state['moving']
+        response.message = 'done' if response.success else 'gripper did not settle in time'
 
     # /sim/reset ------------------------------------------------------------------------
 
     def _on_reset(self, request, response):
-        if self._move_goal_active or self._gripper_busy:
+        if self._move_goal_active or self._gripper_slot.busy:
             response.success = False
             response.message = 'reset refused: a move or gripper command is running'
             self.get_logger().warn(response.message)

@@ -175,3 +175,12 @@ class GuardedTracker:
         """The path is done and the TCP is on the goal."""
         return self.move.is_finished(t) and float(
             np.linalg.norm(np.asarray(actual)[:3, 3] - self.goal[:3, 3])) < self.tolerance
+
+
+def path_fraction(start, goal, now):
+    """How far ``now`` is along the straight path from ``start`` to ``goal`` (4x4), [0, 1]."""
+    total = float(np.linalg.norm(goal[:3, 3] - start[:3, 3]))
+    if total < 1e-9:
+        return 1.0
+    done = float(np.dot(now[:3, 3] - start[:3, 3], goal[:3, 3] - start[:3, 3])) / total ** 2
+    return min(1.0, max(0.0, done))

@@ -36,6 +36,7 @@ import threading
 import time
 
 import numpy as np
+import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
@@ -52,7 +53,8 @@ from vial_msgs.srv import Gripper
 from ur5_driver_sim import kinematics
 from ur5_driver_sim import robotiq_urcap
 from ur5_driver_sim import ur_safety
-from ur5_driver_sim.bridge_messages import GRIPPER_STROKE, gripper_request_error
+from ur5_driver_sim.bridge_messages import GRIPPER_FORCE, GRIPPER_SPEED
+from ur5_driver_sim.bridge_messages import CommandSlot, serve_gripper
 from ur5_driver_sim.bridge_messages import matrix_of, pose_msg
 from vial_common.transforms import pose_from_ur_vector, rotation_angle_between
 from vial_common.transforms import ur_vector_from_pose
@@ -75,10 +77,20 @@ RUNTIME_PLAYING = 2
 JOINT_NAMES = kinematics.JOINT_NAMES
 AT_REST_SPEED = 0.001              # [m/s] a stop has ended below this tool speed
 GOAL_TOLERANCE = 0.0005            # [m] a moveL has reached its goal within this
+# [s] RTDE data this old refuses a new goal: the arm's pose is not known. Longer than
+# rtde_timeout (which stops a running move): a loaded host may delay a sample at rest.
+STALE_AT_REST = 1.0
+COMMAND_WAIT = 5.0   # [s] the reconnection waits this long for a pending command to return
+
+
+def positive_number(value):
+    """True for a finite number above 0 (not a bool)."""
+    return (not isinstance(value, bool) and isinstance(value, (int, float))
+            and math.isfinite(value) and value > 0)
 
 
 class RobotState:
-    """One RTDE sample, converted."""
+    """One RTDE sample, converted; ValueError when the controller sent a non-finite pose."""
 
     __slots__ = ('timestamp', 'q', 'qd', 'tcp', 'speed', 'force', 'torque', 'robot_mode',
                  'safety_mode', 'runtime_state', 'received')
@@ -101,8 +113,9 @@ class RobotState:
 class ActiveMove:
     """The move in progress and how it ended."""
 
-    def __init__(self, guarded, target, tracker=None):
+    def __init__(self, guarded, target, tracker=None, start=None):
         self.guarded = guarded
+        self.start = start
         self.target = target
         self.tracker = tracker
         self.started = time.monotonic()
@@ -143,11 +156,26 @@ class UrscriptBridge(Node):
                                '(m, rad): the TCP set on the pendant')
         self._tool = pose_from_ur_vector(tcp)
         for name in ('rtde_timeout', 'heartbeat_timeout', 'controller_watchdog_rate',
-                     'stop_deceleration', 'reconnect_period', 'guard_wait'):
+                     'stop_deceleration', 'reconnect_period', 'guard_wait', 'guarded_gain',
+                     'tcp_tolerance'):
+            if not positive_number(g(name).value):
+                raise RuntimeError(f'parameter {name} must be a positive number, got '
+                                   f'{g(name).value!r}')
+        frequency = g('rtde_frequency').value
+        if not (frequency == -1.0 or positive_number(frequency)):
+            raise RuntimeError(f'parameter rtde_frequency must be -1 (the controller\'s rate) '
+                               f'or a positive rate in Hz, got {frequency!r}')
+        cog = list(g('payload_cog').value)
+        if len(cog) != 3 or not all(math.isfinite(v) for v in cog):
+            raise RuntimeError('payload_cog needs 3 finite values [x, y, z] (m, in tool0)')
+        if not math.isfinite(g('payload_mass').value):
+            raise RuntimeError('payload_mass must be finite (< 0 keeps the pendant\'s)')
+        for name, (low, high), unit in (('gripper.speed_default', GRIPPER_SPEED, 'm/s'),
+                                        ('gripper.force_default', GRIPPER_FORCE, 'N')):
             value = g(name).value
-            if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                    or not math.isfinite(value) or value <= 0:
-                raise RuntimeError(f'parameter {name} must be a positive number, got {value!r}')
+            if not (positive_number(value) and low <= value <= high):
+                raise RuntimeError(f'parameter {name} must be within the 2F-85 range '
+                                   f'{low:g}-{high:g} {unit}, got {value!r}')
 
         self._lock = threading.RLock()          # state, the active move, the connection
         self._command_lock = threading.Lock()   # one ur-rtde control call at a time
@@ -159,7 +187,7 @@ class UrscriptBridge(Node):
         self._last_timestamp = None
         self._connected = False
         self._gripper_active = False
-        self._gripper_busy = False
+        self._gripper_slot = CommandSlot()
         self._finger_width = float('nan')
         self._tcp_mismatch = None
         self._move = None
@@ -167,6 +195,7 @@ class UrscriptBridge(Node):
         self._watchdog = ur_safety.MonitorWatchdog()
         self._running = True
         self._reported = {}
+        self._link_lost = False     # the receive link went down and is not back yet
 
         reliable = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE)
         monitored = QoSProfile(depth=20, reliability=QoSReliabilityPolicy.RELIABLE)
@@ -200,7 +229,10 @@ class UrscriptBridge(Node):
 
     def _declare_parameters(self):
         def declare(name, default, description):
-            self.declare_parameter(name, default, ParameterDescriptor(description=description))
+            # Read-only: every value is checked once, here at start; a live change would
+            # bypass the check (and a limit must not move under a running goal).
+            self.declare_parameter(name, default, ParameterDescriptor(
+                description=description, read_only=True))
 
         declare('backend', 'urscript', "'urscript' (this backend)")
         declare('robot_ip', '', "the UR controller's address")
@@ -280,8 +312,22 @@ class UrscriptBridge(Node):
                              'and that the controller is booted; retrying every '
                              f"{self.get_parameter('reconnect_period').value:g} s")
                 return
+            if self._receive is not None and not self._link_lost:
+                # The link went down (idle, or the silence a move already reported): the
+                # reconnection is logged anew, and the gripper's socket, which went down with
+                # it unnoticed until its next request, is opened again.
+                self._link_lost = True
+                self._reported.clear()
+                self._gripper_active = False
+                if self._gripper is not None:
+                    self._gripper.close()
+                try:
+                    self._receive.disconnect()   # its own reconnect thread must not linger
+                except RuntimeError:
+                    pass
             self._receive = rtde_receive.RTDEReceiveInterface(
                 self._ip, float(self.get_parameter('rtde_frequency').value), RECEIVE_VARIABLES)
+            self._link_lost = False
             self._report('connect', f'RTDE receive connected to {self._ip}', 'info')
         with self._lock:
             state = self._state
@@ -294,7 +340,11 @@ class UrscriptBridge(Node):
                 or state.runtime_state != RUNTIME_PLAYING:
             if self._move is not None:
                 return      # never (re)upload under a goal; it ends first
-            with self._command_lock:
+            if not self._command_lock.acquire(timeout=COMMAND_WAIT):
+                self._report('control', 'a command to the controller has not returned in '
+                             f'{COMMAND_WAIT:g} s: the control script is not restarted yet')
+                return
+            try:
                 if self._control is None:
                     self._control = rtde_control.RTDEControlInterface(
                         self._ip, float(self.get_parameter('rtde_frequency').value))
@@ -307,6 +357,8 @@ class UrscriptBridge(Node):
                 mass = float(self.get_parameter('payload_mass').value)
                 if mass >= 0.0:
                     self._control.setPayload(mass, list(self.get_parameter('payload_cog').value))
+            finally:
+                self._command_lock.release()
             self._report('control', 'control script running on the controller (RTDE '
                          'watchdog set); no move is resumed', 'info')
         if self._gripper is None or not self._gripper.connected or not self._gripper_active:
@@ -351,6 +403,9 @@ class UrscriptBridge(Node):
             state = self._state
         if self._receive is None or state is None or not self._connected:
             return f'not connected to the controller at {self._ip}'
+        age = time.monotonic() - state.received
+        if age > STALE_AT_REST:
+            return f'no RTDE data from the controller at {self._ip} for {age:.2f} s'
         if state.safety_mode not in SAFETY_OK or state.robot_mode != ROBOT_MODE_RUNNING:
             return self._mode_reason(state)
         if self._control is None or state.runtime_state != RUNTIME_PLAYING:
@@ -384,14 +439,25 @@ class UrscriptBridge(Node):
                             self._state = state
                             self._connected = True
                         fresh = True
-            except RuntimeError as e:
-                self._report('rtde', f'RTDE read failed: {e}')
-            if fresh:
-                self._publish(self._state)
-                self._check_tcp(self._state)
-                self._supervise(self._state, now)
-            else:
-                self._check_silence(now)
+            except (RuntimeError, ValueError) as e:
+                # A sample that cannot be read or holds NaN is no sample: a move stops on
+                # the silence that follows (rtde_timeout).
+                self._report('rtde', f'RTDE sample refused: {e}')
+            try:
+                if fresh:
+                    self._publish(self._state)
+                    self._check_tcp(self._state)
+                    self._supervise(self._state, now)
+                else:
+                    self._check_silence(now)
+            except Exception as e:  # noqa: B902 - this loop guards the arm: it must go on
+                if not self._running or not rclpy.ok(context=self.context):
+                    return      # Ctrl-C shut the context down under a publish: a normal end
+                self._report('rtde', f'RTDE loop error: {e!r}')
+                move = self._move
+                if move is not None and move.end is None:
+                    self._try_stop(move)
+                    self._end(move, ur_safety.ERROR_SAFETY, f'move aborted: {e!r}')
             move = self._move
             guarded = move is not None and move.guarded and not move.stopping
             if self._control is not None and now - last_kick > 0.02 and not guarded:
@@ -436,13 +502,17 @@ class UrscriptBridge(Node):
         angle = rotation_angle_between(fk[:3, :3], s.tcp[:3, :3])
         tolerance = float(self.get_parameter('tcp_tolerance').value)
         if error > tolerance or angle > math.radians(1.0):
+            if self._tcp_mismatch is None:    # logged once, not at every sample
+                self.get_logger().error(
+                    f'the controller\'s TCP is {1000 * error:.1f} mm / '
+                    f'{math.degrees(angle):.1f} deg from FK(q, tcp_offset): moves are refused')
             self._tcp_mismatch = (
                 f'the controller\'s TCP is {1000 * error:.1f} mm / {math.degrees(angle):.1f} '
                 'deg from FK(q, tcp_offset): set the same TCP on the pendant and in '
                 'tcp_offset')
-            self._report('tcp', self._tcp_mismatch)
-        else:
+        elif self._tcp_mismatch is not None:
             self._tcp_mismatch = None
+            self.get_logger().info('the controller\'s TCP agrees with tcp_offset again')
 
     def _supervise(self, s, now):
         move = self._move
@@ -506,7 +576,6 @@ class UrscriptBridge(Node):
         if now - state.received > timeout:
             with self._lock:
                 self._connected = False
-            self._reported.clear()      # the reconnection is logged anew, step by step
             message = (f'move aborted: no RTDE data from the controller for '
                        f'{now - state.received:.3f} s (connection lost or lagging); the '
                        'controller\'s watchdog stops the program if the bridge cannot')
@@ -526,6 +595,14 @@ class UrscriptBridge(Node):
                 self._control.stopL(deceleration, True)
 
     def _try_stop(self, move):
+        """A stop for a controller that may not answer: only over a link ur-rtde still holds.
+
+        On a dead link a stop command waits inside ur-rtde, holding the command lock, and the
+        reconnection behind it would wait too (seen against the stand-in); the controller's
+        own RTDE watchdog stops the program there instead.
+        """
+        if self._control is None or not self._control.isConnected():
+            return
         try:
             self._send_stop(move, 10.0)
         except RuntimeError:
@@ -588,7 +665,7 @@ class UrscriptBridge(Node):
                     move = ActiveMove(True, target, tracker)
                     self._move = move
                 else:
-                    move = ActiveMove(False, target)
+                    move = ActiveMove(False, target, start=start)
                     with self._command_lock:
                         self._move = move
                         if not self._control.moveL(list(ur_vector_from_pose(target)),
@@ -613,7 +690,8 @@ class UrscriptBridge(Node):
                 feedback.current_pose = pose_msg(state.tcp)
                 feedback.speed = state.speed
                 feedback.progress = (move.tracker.move.progress(time.monotonic() - move.started)
-                                     if move.guarded else 0.0)
+                                     if move.guarded else ur_safety.path_fraction(
+                                         move.start, move.target, state.tcp))
                 handle.publish_feedback(feedback)
                 time.sleep(0.02)
             code, message = move.end
@@ -645,43 +723,27 @@ class UrscriptBridge(Node):
         return response
 
     def _on_gripper(self, request, response):
-        reason = gripper_request_error(request)
-        if reason is None and not self._gripper_active:
-            reason = 'the gripper is not active (see the log for why)'
-        if reason is None:
-            with self._busy_lock:
-                if self._gripper_busy:
-                    reason = 'gripper busy with another command'
-                else:
-                    self._gripper_busy = True
-        if reason is not None:
-            response.success = False
-            response.message = reason
-            self.get_logger().warn(f'gripper command refused: {reason}')
-            return response
+        g = self.get_parameter
+        return serve_gripper(
+            request, response, self._gripper_slot, self._move_fingers, self.get_logger(),
+            (g('gripper.speed_default').value, g('gripper.force_default').value),
+            not_ready=None if self._gripper_active else
+            'the gripper is not active (see the log for why)')
+
+    def _move_fingers(self, width, speed, force, response):
         try:
-            g = self.get_parameter
-            width = {Gripper.Request.COMMAND_OPEN: GRIPPER_STROKE[1],
-                     Gripper.Request.COMMAND_CLOSE: GRIPPER_STROKE[0]}.get(
-                request.command, request.width)
-            speed = request.speed or g('gripper.speed_default').value
-            force = request.force or g('gripper.force_default').value
-            try:
-                done = self._gripper.move(width, speed, force)
-            except (robotiq_urcap.GripperError, ValueError) as e:
-                self._gripper_active = self._gripper.connected and self._gripper_active
-                response.success = False
-                response.message = f'gripper command failed: {e}'
-                self.get_logger().error(response.message)
-                return response
-            self._finger_width = done.width
-            response.width = float(done.width)
-            response.object_detected = bool(done.object_detected)
-            response.success = True
-            response.message = 'done'
-            return response
-        finally:
-            self._gripper_busy = False
+            done = self._gripper.move(width, speed, force)
+        except (robotiq_urcap.GripperError, ValueError) as e:
+            self._gripper_active = self._gripper.connected and self._gripper_active
+            response.success = False
+            response.message = f'gripper command failed: {e}'
+            self.get_logger().error(response.message)
+            return
+        self._finger_width = done.width
+        response.width = float(done.width)
+        response.object_detected = bool(done.object_detected)
+        response.success = True
+        response.message = 'done'
 
     # Shutdown --------------------------------------------------------------------------
 
