@@ -104,3 +104,28 @@ def test_the_simulated_digit_tracker_loads_the_shipped_calibration():
         'digit_tracker': {'calibration_file': '/tmp/mine.yaml'}}).command('digit_tracker')
     assert [a for a in command if a.startswith('calibration_file:=')] == \
         ['calibration_file:=/tmp/mine.yaml']
+
+
+def test_the_urscript_system_runs_the_real_cell_parameters():
+    system = System(backend='urscript', robot_ip='192.168.56.101')
+    bridge = system.command('ur5_bridge')
+    assert bridge[bridge.index('--params-file') + 1].endswith('ur5_bridge_urscript.yaml')
+    assert '-p' in bridge and 'robot_ip:=192.168.56.101' in bridge
+    assert 'backend:=urscript' in bridge
+    assert not any(a.startswith(('scenario:=', 'seed:=', 'scene.')) for a in bridge)
+    assert not system.use_sim_time and not any('use_sim_time' in a for a in bridge)
+    assert 'use_truth:=false' in system.command('orchestrator')
+    assert '/sim/reset' not in system.interfaces()[0]
+
+
+@pytest.mark.parametrize('kwargs, named', [
+    (dict(backend='urscript'), 'robot_ip'),
+    (dict(backend='urscript', robot_ip='10.0.0.2', overrides={'target_rack.rows': 3}),
+     'overrides'),
+    (dict(backend='urscript', robot_ip='10.0.0.2', seed=4), 'seed'),
+    (dict(backend='urscript', robot_ip='10.0.0.2', real_time_factor=0.0), 'real_time_factor'),
+    (dict(robot_ip='10.0.0.2'), 'robot_ip'),
+])
+def test_options_of_the_other_backend_are_refused(kwargs, named):
+    with pytest.raises(ValueError, match=named):
+        System(**kwargs)

@@ -177,8 +177,20 @@ class System:
         self.scenario = scenario
         self.seed = int(seed)
         self.backend = backend
-        if backend == 'urscript' and not robot_ip:
-            raise ValueError('the urscript backend needs robot_ip (the controller\'s address)')
+        if backend == 'urscript':
+            if not robot_ip:
+                raise ValueError('the urscript backend needs robot_ip (the controller\'s '
+                                 'address)')
+            given = [name for name, value, default in (
+                ('scenario', scenario, 'reference'), ('seed', seed, 0),
+                ('overrides', overrides, None), ('real_time_factor', real_time_factor, None))
+                if value not in (default, {}, ())]
+            if given:
+                raise ValueError(f'{", ".join(given)} describe the simulated cell: the urscript '
+                                 'backend drives a real one (leave them out)')
+        elif robot_ip:
+            raise ValueError('robot_ip is for the urscript backend; the mujoco backend '
+                             'simulates the cell')
         self.robot_ip = robot_ip
         self.real_time_factor = real_time_factor
         self.use_sim_time = backend == 'mujoco' if use_sim_time is None else bool(use_sim_time)
