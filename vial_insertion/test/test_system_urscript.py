@@ -49,9 +49,17 @@ def standin(tmp_path_factory):
         yield s
 
 
-@pytest.mark.xfail(strict=False, reason='passed alone here (42 s), failed once in a fresh-clone '
-                   'full run, cause not yet read: see the 2026-12-18 issue note')
 def test_a_force_trial_runs_to_a_release_over_urscript(standin, ros_client, tmp_path):
+    try:
+        _run_trial_and_check(standin, ros_client, tmp_path)
+    except BaseException:
+        # What the graph and the controller said, for a failure seen only in CI.
+        for log in sorted((tmp_path / 'logs').glob('*.log')) + [standin.log_path]:
+            print(f'--- {log.name} (end) ---\n' + ''.join(open(log).readlines()[-30:]))
+        raise
+
+
+def _run_trial_and_check(standin, ros_client, tmp_path):
     with System(backend='urscript', robot_ip=standin.host, log_dir=tmp_path / 'logs') as _:
         action = SafeActionClient(ros_client.node, InsertVial, '/insert_vial')
         ros_client.wait_for_action(action, '/insert_vial', timeout=60)
