@@ -19,8 +19,9 @@ How a move runs:
 What replaces the lockstep (``ur_safety``): the bridge stops the arm when an armed monitor's
 heartbeat is older than ``heartbeat_timeout``, when RTDE data stops for ``rtde_timeout``, and
 the controller's own RTDE watchdog (``setWatchdog``, kicked every cycle) stops the program
-when the bridge itself stops talking for 1 / ``controller_watchdog_rate`` s. Its latency is
-measured against the controller stand-in (docs/benchmarks.md).
+when the bridge itself stops talking for 1 / ``controller_watchdog_rate`` s. The latencies of
+``/ur5/stop`` and of a silent monitor are measured against the controller stand-in
+(``bench/stop_latency.py``, docs/benchmarks.md).
 
 Safety, whatever a client asks: the workspace box, the tool speed and acceleration caps and
 the force cap (``ur_safety.SafetyLimits``); nothing moves before the controller reports normal
