@@ -285,3 +285,16 @@ def test_a_bad_parameter_stops_the_start_naming_it(nodes, name, value):
     assert bridge.wait(timeout=20) == 2
     log = log_text(bridge)
     assert 'cannot start' in log and name.split('.')[-1] in log, log
+
+
+def test_open_goes_to_the_calibrated_opening(nodes, tmp_path, ros_client):
+    # A gripper calibrated to open 80 mm at POS 0: open must reach it, not ask for 85 mm.
+    with StandinProcess(standin_address(62), log_path=tmp_path / 'standin.log') as standin:
+        bridge = start_bridge(nodes, standin.host, **{'gripper.width_open': 0.080})
+        wait_ready(bridge)
+        arm = Arm(ros_client)
+        response = ros_client.call(arm.gripper_client, Gripper.Request(command=1))
+        assert response.success, response.message
+        assert response.width == pytest.approx(0.080, abs=0.001)
+        too_wide = ros_client.call(arm.gripper_client, Gripper.Request(command=0, width=0.084))
+        assert not too_wide.success and 'width' in too_wide.message

@@ -115,13 +115,16 @@ class CommandSlot:
         self.busy = False
 
 
-def serve_gripper(request, response, slot, execute, logger, defaults, not_ready=None):
+def serve_gripper(request, response, slot, execute, logger, defaults, not_ready=None,
+                  stroke=GRIPPER_STROKE):
     """The ``/ur5/gripper`` service of either backend.
 
     Refuses (``success`` false, the reason, a log line) a malformed request, one made while
     ``not_ready`` says why the gripper cannot move, or one while another runs; otherwise
     ``execute(width, speed, force, response)`` moves the fingers and fills the response.
-    ``defaults``: (speed [m/s], force [N]) of a request that gives 0.
+    ``defaults``: (speed [m/s], force [N]) of a request that gives 0. ``stroke``: the
+    (closed, open) widths [m] that COMMAND_CLOSE and COMMAND_OPEN go to (a real gripper's
+    calibrated ones; the datasheet's 0-85 mm by default).
     """
     reason = gripper_request_error(request) or not_ready
     if reason is None and not slot.claim():
@@ -132,8 +135,8 @@ def serve_gripper(request, response, slot, execute, logger, defaults, not_ready=
         logger.warn(f'gripper command refused: {reason}')
         return response
     try:
-        width = {Gripper.Request.COMMAND_OPEN: GRIPPER_STROKE[1],
-                 Gripper.Request.COMMAND_CLOSE: GRIPPER_STROKE[0]}.get(
+        width = {Gripper.Request.COMMAND_OPEN: stroke[1],
+                 Gripper.Request.COMMAND_CLOSE: stroke[0]}.get(
             request.command, request.width)
         execute(width, request.speed or defaults[0], request.force or defaults[1], response)
         return response

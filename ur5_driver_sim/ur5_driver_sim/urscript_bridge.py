@@ -729,7 +729,10 @@ class UrscriptBridge(Node):
             request, response, self._gripper_slot, self._move_fingers, self.get_logger(),
             (g('gripper.speed_default').value, g('gripper.force_default').value),
             not_ready=None if self._gripper_active else
-            'the gripper is not active (see the log for why)')
+            'the gripper is not active (see the log for why)',
+            # Open and close go to the calibrated ends: a gripper whose fingers open 84 mm,
+            # calibrated so, must still open.
+            stroke=(self._calibration.width_closed, self._calibration.width_open))
 
     def _move_fingers(self, width, speed, force, response):
         try:
