@@ -115,6 +115,19 @@ class CommandSlot:
         self.busy = False
 
 
+def accept_one_move(slot, logger):
+    """A MoveLinear goal callback's answer: a running move owns the arm, a second is rejected.
+
+    Not queued (UR semantics would abort the first; a client that wants that cancels it
+    first). The execute callback releases ``slot`` when its move ends.
+    """
+    from rclpy.action import GoalResponse
+    if not slot.claim():
+        logger.warn('move_linear goal rejected: another move is running')
+        return GoalResponse.REJECT
+    return GoalResponse.ACCEPT
+
+
 def serve_gripper(request, response, slot, execute, logger, defaults, not_ready=None,
                   stroke=GRIPPER_STROKE):
     """The ``/ur5/gripper`` service of either backend.

@@ -24,7 +24,7 @@ import numpy as np
 from ur5_driver_sim import cell_model
 from ur5_driver_sim import kinematics
 from ur5_driver_sim.digit_render import DigitRenderer, upsample_bilinear
-from vial_common.transforms import invert_transform
+from vial_common.transforms import invert_transform, matrix_from_rotation_vector
 
 VIAL_STATES = ('at_pickup', 'in_grasp', 'in_slot', 'partial', 'on_rack', 'fallen')
 
@@ -77,17 +77,6 @@ _DIGIT_STILL_M = 0.5e-6
 _DIGIT_STILL_RAD = 3e-5
 
 
-def _rotation_from_vector(rotvec):
-    """Return the rotation matrix of a rotation vector (axis times angle, rad; Rodrigues)."""
-    rotvec = np.asarray(rotvec, dtype=float)
-    angle = float(np.linalg.norm(rotvec))
-    if angle < 1e-15:
-        return np.eye(3)
-    k = rotvec / angle
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
-
-
 def _pose(pos, mat):
     T = np.eye(4)
     T[:3, :3] = np.asarray(mat).reshape(3, 3)
@@ -133,7 +122,7 @@ def hand_eye_error(scenario):
     translation = rng.normal(0.0, e['hand_eye_translation_std'], 3)
     rotation = rng.normal(0.0, e['hand_eye_rotation_std'], 3)
     E = np.eye(4)
-    E[:3, :3] = _rotation_from_vector(rotation)
+    E[:3, :3] = matrix_from_rotation_vector(rotation)
     E[:3, 3] = translation
     return E, rotation
 

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 import rclpy
-from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.action import ActionServer, CancelResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile
@@ -33,7 +33,7 @@ from vial_common.node_main import run_node
 
 from ur5_driver_sim import arm_controller
 from ur5_driver_sim.bridge_messages import camera_info_msg, GRIPPER_STROKE
-from ur5_driver_sim.bridge_messages import CommandSlot, image_msg, matrix_of
+from ur5_driver_sim.bridge_messages import accept_one_move, CommandSlot, image_msg, matrix_of
 from ur5_driver_sim.bridge_messages import pose_msg, seconds_of, serve_gripper, stamp_of
 from ur5_driver_sim.cell import Cell
 from ur5_driver_sim.cell_model import DIGIT_SENSORS
@@ -66,7 +66,6 @@ class Ur5Bridge(Node):
         overrides = self._scene_overrides_from_cli()
         self.scenario = load_scenario(self.get_parameter('scenario').value, overrides)
         self._lock = threading.RLock()      # guards the cell and the controller
-        self._busy_lock = threading.Lock()  # makes the move/gripper busy check-and-set atomic
         self._time_base = 0.0               # /clock keeps running across resets
         self._pacer = Pacer(self.get_parameter('real_time_factor').value)
         self._gate = LockstepGate(timeout=self.get_parameter('lockstep_timeout').value)
@@ -216,7 +215,7 @@ class Ur5Bridge(Node):
             raise RuntimeError(f'digit_rate must be >= 0 Hz, got {self._digit_rate}')
         self._next_digit = 0.0
         self._next_truth = 0.0
-        self._move_goal_active = False
+        self._move_slot = CommandSlot()
         self._gripper_slot = CommandSlot()
 
     def _reset_locked(self, seed):
@@ -415,14 +414,7 @@ class Ur5Bridge(Node):
     # /ur5/move_linear ------------------------------------------------------------------
 
     def _on_move_goal(self, goal):
-        # A running move owns the arm: a second goal is rejected, not queued (UR semantics
-        # would abort the first; a client that wants that cancels it first).
-        with self._busy_lock:
-            if self._move_goal_active:
-                self.get_logger().warn('move_linear goal rejected: another move is running')
-                return GoalResponse.REJECT
-            self._move_goal_active = True
-        return GoalResponse.ACCEPT
+        return accept_one_move(self._move_slot, self.get_logger())
 
     def _execute_move(self, handle):
         goal = handle.request
@@ -480,7 +472,7 @@ class Ur5Bridge(Node):
                 handle.abort()
             return result
         finally:
-            self._move_goal_active = False
+            self._move_slot.release()
 
     # /ur5/stop -------------------------------------------------------------------------
 
@@ -519,7 +511,7 @@ class Ur5Bridge(Node):
     # /sim/reset ------------------------------------------------------------------------
 
     def _on_reset(self, request, response):
-        if self._move_goal_active or self._gripper_slot.busy:
+        if self._move_slot.busy or self._gripper_slot.busy:
             response.success = False
             response.message = 'reset refused: a move or gripper command is running'
             self.get_logger().warn(response.message)

@@ -38,7 +38,7 @@ import time
 
 import numpy as np
 import rclpy
-from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.action import ActionServer, CancelResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, QoSReliabilityPolicy
@@ -55,7 +55,7 @@ from ur5_driver_sim import kinematics
 from ur5_driver_sim import robotiq_urcap
 from ur5_driver_sim import ur_safety
 from ur5_driver_sim.bridge_messages import GRIPPER_FORCE, GRIPPER_SPEED
-from ur5_driver_sim.bridge_messages import CommandSlot, serve_gripper
+from ur5_driver_sim.bridge_messages import accept_one_move, CommandSlot, serve_gripper
 from ur5_driver_sim.bridge_messages import matrix_of, pose_msg
 from vial_common.transforms import pose_from_ur_vector, rotation_angle_between
 from vial_common.transforms import ur_vector_from_pose
@@ -180,7 +180,6 @@ class UrscriptBridge(Node):
 
         self._lock = threading.RLock()          # state, the active move, the connection
         self._command_lock = threading.Lock()   # one ur-rtde control call at a time
-        self._busy_lock = threading.Lock()
         self._receive = None
         self._control = None
         self._gripper = None
@@ -192,7 +191,7 @@ class UrscriptBridge(Node):
         self._finger_width = float('nan')
         self._tcp_mismatch = None
         self._move = None
-        self._move_goal_active = False
+        self._move_slot = CommandSlot()     # one move goal at a time
         self._watchdog = ur_safety.MonitorWatchdog()
         self._running = True
         self._reported = {}
@@ -632,12 +631,7 @@ class UrscriptBridge(Node):
         self._watchdog.heartbeat(msg.monitor, msg.topic, msg.armed, time.monotonic())
 
     def _on_move_goal(self, goal):
-        with self._busy_lock:
-            if self._move_goal_active:
-                self.get_logger().warn('move_linear goal rejected: another move is running')
-                return GoalResponse.REJECT
-            self._move_goal_active = True
-        return GoalResponse.ACCEPT
+        return accept_one_move(self._move_slot, self.get_logger())
 
     def _execute_move(self, handle):
         goal = handle.request
@@ -710,7 +704,7 @@ class UrscriptBridge(Node):
                 handle.abort()
             return result
         finally:
-            self._move_goal_active = False
+            self._move_slot.release()
 
     def _on_stop(self, request, response):
         move = self._move
