@@ -1,12 +1,16 @@
 """The whole vial insertion graph for ROS 2 launch: what `vial_system` starts, as Node actions.
 
     ros2 launch vial_insertion vial_system.launch.py fingertips:=digit seed:=3
+    ros2 launch vial_insertion vial_system.launch.py backend:=urscript robot_ip:=192.168.56.101
 
 Each node reads its installed parameter file (share/<package>/config/<node>.yaml); the
 arguments below override the values that select a run. digit_tracker is started only with
 `fingertips:=digit`: with rubber fingertips no DIGIT frame is ever published. Single scenario
 values (`-p scene.<dotted.key>:=value` of ur5_bridge) are not arguments here: give a scenario
-YAML with `scenario:=/path/to/file.yaml`, or use `vial_system --set KEY=VALUE`.
+YAML with `scenario:=/path/to/file.yaml`, or use `vial_system --set KEY=VALUE`. With
+`backend:=urscript` the bridge reads `ur5_bridge_urscript.yaml` and `robot_ip`, the scenario
+arguments do not apply, and the orchestrator judges by the paper's placed test (no
+/sim/truth), as `vial_system --backend urscript --robot-ip ADDRESS` does.
 On this workspace's wheel-only environment launch is not installed; `vial_system` is.
 """
 
@@ -33,7 +37,10 @@ def generate_launch_description():
         DeclareLaunchArgument(
             'backend', default_value='mujoco', choices=['mujoco', 'urscript'],
             description="ur5_bridge backend: 'mujoco' (the simulated cell) or 'urscript' "
-                        '(a real UR5; not built yet)'),
+                        '(a real UR5 through ur-rtde; needs robot_ip)'),
+        DeclareLaunchArgument(
+            'robot_ip', default_value='',
+            description="the UR controller's address (urscript backend)"),
         DeclareLaunchArgument(
             'scenario', default_value='reference',
             description="scenario name in ur5_driver_sim's config/scenarios/ or a path to a "
@@ -66,9 +73,18 @@ def generate_launch_description():
                         'shipped calibration with the mujoco backend, ~/.ros/vial_tactile/'
                         'digit_calibration.yaml otherwise)'),
     ]
+    simulated = IfCondition(PythonExpression(["'", backend, "' == 'mujoco'"]))
+    real = IfCondition(PythonExpression(["'", backend, "' == 'urscript'"]))
+    real_bridge = Node(
+        package='ur5_driver_sim', executable='ur5_bridge', name='ur5_bridge', output='screen',
+        condition=real, parameters=[_params_file('ur5_driver_sim', 'ur5_bridge_urscript'), {
+            'use_sim_time': use_sim_time,
+            'backend': 'urscript',
+            'robot_ip': ParameterValue(LaunchConfiguration('robot_ip'), value_type=str),
+        }])
     bridge = Node(
         package='ur5_driver_sim', executable='ur5_bridge', name='ur5_bridge', output='screen',
-        parameters=[_params_file('ur5_driver_sim', 'ur5_bridge'), {
+        condition=simulated, parameters=[_params_file('ur5_driver_sim', 'ur5_bridge'), {
             'use_sim_time': use_sim_time,
             'backend': ParameterValue(backend, value_type=str),
             'scenario': ParameterValue(LaunchConfiguration('scenario'), value_type=str),
@@ -78,9 +94,10 @@ def generate_launch_description():
             'scene.gripper.fingertips': ParameterValue(fingertips, value_type=str),
         }])
 
-    def node(package, name, **kwargs):
+    def node(package, name, extra=None, **kwargs):
         return Node(package=package, executable=name, name=name, output='screen',
-                    parameters=[_params_file(package, name), {'use_sim_time': use_sim_time}],
+                    parameters=[_params_file(package, name),
+                                dict({'use_sim_time': use_sim_time}, **(extra or {}))],
                     **kwargs)
 
     # The stack's Fast DDS profile (vial_common/config/fastdds_profile.xml), unless one is set.
@@ -90,6 +107,7 @@ def generate_launch_description():
     return LaunchDescription(arguments + [
         profile,
         bridge,
+        real_bridge,
         node('vial_perception', 'rack_detector'),
         Node(package='vial_tactile', executable='digit_tracker', name='digit_tracker',
              output='screen', parameters=[
@@ -100,5 +118,8 @@ def generate_launch_description():
              condition=IfCondition(PythonExpression(["'", fingertips, "' == 'digit'"]))),
         node('vial_insertion', 'force_monitor'),
         node('vial_insertion', 'search_planner'),
-        node('vial_insertion', 'orchestrator'),
+        # No /sim/truth on a real cell: trials are judged by the paper's placed test.
+        node('vial_insertion', 'orchestrator', extra={'use_truth': ParameterValue(
+            PythonExpression(["'true' if '", backend, "' == 'mujoco' else 'false'"]),
+            value_type=bool)}),
     ])

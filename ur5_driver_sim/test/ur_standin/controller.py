@@ -195,6 +195,7 @@ class ControllerStandin:
         self.dashboard = DashboardServer(host, self)
         self.script = ScriptServer(host, self._on_program)
         self._thread = None
+        self._render_thread = None
         self._state = None
         self.peak_force = 0.0
 
@@ -220,6 +221,10 @@ class ControllerStandin:
             server.stop()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
+        if self._render_thread is not None:
+            # Before the caller destroys what on_camera publishes with (a publish on a
+            # destroyed node raised InvalidHandle at shutdown).
+            self._render_thread.join(timeout=5.0)
 
     def __enter__(self):
         return self.start()
@@ -371,7 +376,9 @@ class ControllerStandin:
         if self._render_camera:
             self._frame_data = mujoco.MjData(self.cell.model)
             self._frame_due = threading.Event()
-            threading.Thread(target=self._render_loop, name='camera', daemon=True).start()
+            self._render_thread = threading.Thread(target=self._render_loop, name='camera',
+                                                   daemon=True)
+            self._render_thread.start()
         next_tick = time.monotonic()
         while self._running:
             with self._lock:
