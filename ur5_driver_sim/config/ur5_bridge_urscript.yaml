@@ -27,7 +27,9 @@ ur5_bridge:
     stop_deceleration: 2.0       # [m/s^2] /ur5/stop and cancel
     rtde_timeout: 0.1            # [s] RTDE silent this long during a move: stop, abort
     heartbeat_timeout: 0.2       # [s] an armed monitor silent this long in a guarded move: stop
-    controller_watchdog_rate: 5.0  # [Hz] the controller stops the program below this rate
+    controller_watchdog_rate: 2.0  # [Hz] the controller stops the program below this rate:
+                                   # 0.5 s for a bridge that died (5 Hz was missed at rest
+                                   # by a bridge starved on a loaded 2-core host)
     guard_wait: 3.0              # [s] a guarded move waits this long for an armed monitor
     guarded_gain: 5.0            # [1/s] position correction of a guarded speedL
     reconnect_period: 1.0        # [s] retry a controller that is gone

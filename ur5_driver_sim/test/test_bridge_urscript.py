@@ -31,6 +31,7 @@ OWN_CELL = ('test_a_protective_stop_aborts_the_move_and_nothing_resumes',
             'test_an_emergency_stop_aborts_the_move',
             'test_a_lost_connection_aborts_the_move_and_the_bridge_reconnects_without_moving',
             'test_a_lagging_stream_stops_the_move',
+            'test_a_program_stopped_at_rest_is_uploaded_again_and_nothing_moves',
             'test_a_gripper_that_does_not_activate_keeps_everything_still')
 ERROR_NONE, ERROR_STOPPED, ERROR_TRACKING, ERROR_NO_MONITOR = 0, 1, 4, 5
 
@@ -298,3 +299,18 @@ def test_open_goes_to_the_calibrated_opening(nodes, tmp_path, ros_client):
         assert response.width == pytest.approx(0.080, abs=0.001)
         too_wide = ros_client.call(arm.gripper_client, Gripper.Request(command=0, width=0.084))
         assert not too_wide.success and 'width' in too_wide.message
+
+
+def test_a_program_stopped_at_rest_is_uploaded_again_and_nothing_moves(own, ros_client):
+    standin, nodes = own
+    bridge = start_bridge(nodes, standin.host)
+    wait_ready(bridge)
+    arm = Arm(ros_client)
+    z0 = arm.pose().position.z
+    standin.request('stop_program')            # the pendant's stop, or its watchdog
+    wait_log(bridge, 'stopped on the controller while the arm was at rest', timeout=10)
+    wait_log(bridge, 'control script running', timeout=10, count=2)
+    assert standin.request('state')['runtime_state'] == 2      # PLAYING again
+    assert not any(c[1] in ('moveL', 'speedL') for c in standin.request('commands')['commands'])
+    assert arm.pose().position.z == pytest.approx(z0, abs=1e-4)
+    assert arm.move(dz=0.01).success

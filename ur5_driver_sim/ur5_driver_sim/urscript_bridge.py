@@ -196,6 +196,8 @@ class UrscriptBridge(Node):
         self._running = True
         self._reported = {}
         self._link_lost = False     # the receive link went down and is not back yet
+        self._wake_connection = threading.Event()
+        self._was_playing = False
 
         reliable = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE)
         monitored = QoSProfile(depth=20, reliability=QoSReliabilityPolicy.RELIABLE)
@@ -256,7 +258,7 @@ class UrscriptBridge(Node):
         declare('rtde_timeout', 0.1, 'RTDE silent this long [s] while moving: stop, abort')
         declare('heartbeat_timeout', 0.2, 'an armed monitor silent this long [s] during a '
                 'guarded move: stop')
-        declare('controller_watchdog_rate', 5.0, 'the controller stops the program when the '
+        declare('controller_watchdog_rate', 2.0, 'the controller stops the program when the '
                 'bridge sends less often than this [Hz] (setWatchdog)')
         declare('guard_wait', 3.0, 'a guarded move waits this long [s] for an armed monitor')
         declare('guarded_gain', 5.0, 'position correction of a guarded speedL [1/s]')
@@ -299,7 +301,9 @@ class UrscriptBridge(Node):
                 self._connect_step()
             except Exception as e:  # noqa: B902 - the loop must survive any library error
                 self._report('connect', f'controller connection failed: {e!r}')
-            time.sleep(self.get_parameter('reconnect_period').value)
+            # Woken at once when the control program stops while the arm is idle.
+            self._wake_connection.wait(self.get_parameter('reconnect_period').value)
+            self._wake_connection.clear()
 
     def _connect_step(self):
         import rtde_control
@@ -445,6 +449,7 @@ class UrscriptBridge(Node):
                 self._report('rtde', f'RTDE sample refused: {e}')
             try:
                 if fresh:
+                    self._notice_program_stop(self._state)
                     self._publish(self._state)
                     self._check_tcp(self._state)
                     self._supervise(self._state, now)
@@ -473,6 +478,19 @@ class UrscriptBridge(Node):
                         self._command_lock.release()
                 last_kick = now
             time.sleep(0.001)
+
+    def _notice_program_stop(self, s):
+        """The control program stopped with no move running: say so, and restart it now."""
+        playing = s.runtime_state == RUNTIME_PLAYING
+        if self._was_playing and not playing and self._move is None:
+            self.get_logger().warning(
+                'the control program stopped on the controller while the arm was at rest '
+                '(its RTDE watchdog: this process was not scheduled for 1 / '
+                'controller_watchdog_rate s; or the pendant): uploading it again; no move '
+                'resumes')
+            self._reported.pop('control', None)
+            self._wake_connection.set()
+        self._was_playing = playing
 
     def _publish(self, s):
         stamp = self.get_clock().now().to_msg()

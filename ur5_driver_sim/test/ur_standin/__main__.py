@@ -14,7 +14,8 @@ Harness requests (one JSON object a line, one JSON reply a line):
 ``{"do": "truth"}``, ``{"do": "commands"}`` (every command the control script executed,
 with its arguments), ``{"do": "protective_stop"}``, ``{"do": "emergency_stop"}``,
 ``{"do": "release_emergency_stop"}``, ``{"do": "offline", "seconds": S}``,
-``{"do": "lag", "seconds": S}``, ``{"do": "gripper", "refuse_activation": bool}``,
+``{"do": "lag", "seconds": S}``, ``{"do": "stop_program"}`` (the pendant's stop),
+``{"do": "gripper", "refuse_activation": bool}``,
 ``{"do": "state"}`` (modes, runtime state, clients), ``{"do": "programs"}``.
 """
 
@@ -107,6 +108,8 @@ class Harness:
         elif do == 'offline':
             c.offline(float(request['seconds']))
             self.gripper.drop_connections()
+        elif do == 'stop_program':
+            c.stop_program()
         elif do == 'lag':
             c.set_lag(float(request['seconds']))
         elif do == 'gripper':
