@@ -10,6 +10,7 @@ tested is the path, not the method (whose figures are the campaigns').
 
 import pathlib
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from vial_common.action_client import SafeActionClient
 from vial_common.transforms import pose_from_ur_vector
 
 from vial_msgs.action import InsertVial
+from vial_msgs.srv import DetectRack
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2] / 'ur5_driver_sim' / 'test'))
 from ur_standin.harness import standin_address, StandinProcess  # noqa: E402
@@ -29,6 +31,16 @@ pytestmark = pytest.mark.ros
 EXACT_CELL = ('errors.hand_eye_translation_std=0.0', 'errors.hand_eye_rotation_std=0.0',
               'errors.rack_height_std=0.0', 'errors.pickup_offset_max=0.0')
 SEED = 5
+# The stand-in, the graph and the rest of `make test` share a 2-core virtual machine whose
+# processes all stall at times for a few hundred ms (a real controller never pauses its 125 Hz;
+# a lab PC is not this one). Two fresh-clone runs failed so with the real cell's limits: 'no
+# RTDE data for 0.198 s' in a move, the stand-in's 0.5 s watchdog firing with it, and once the
+# watchdog at rest. This test is about the path, so its limits tolerate a 1 s stall; those
+# limits themselves are tested at their real values in test_bridge_urscript.py.
+STALLING_HOST = {'ur5_bridge': {'rtde_timeout': 1.0, 'controller_watchdog_rate': 1.0,
+                                'heartbeat_timeout': 1.0},
+                 'force_monitor': {'silence_timeout': 1.0},
+                 'rack_detector': {'pose_tolerance': 0.5}}
 TRIAL_TIMEOUT = 240.0
 
 
@@ -49,6 +61,26 @@ def standin(tmp_path_factory):
         yield s
 
 
+def wait_for_the_camera_pose(ros_client, timeout=30.0):
+    """Wait until the rack detector sees an image and a TCP pose at its stamp.
+
+    vial_system is up once every service is served, which says nothing of topics: the
+    detector may not yet have matched the stand-in's camera or the bridge's poses (a first
+    trial right after the start failed 'no /ur5/tcp_pose received' or 'no image received').
+    A detection at the home pose does not move the arm.
+    """
+    client = ros_client.node.create_client(DetectRack, '/rack_detector/detect')
+    ros_client.wait_for_service(client, timeout=30)
+    deadline = time.monotonic() + timeout
+    while True:
+        response = ros_client.call(client, DetectRack.Request(refine=False), timeout=30)
+        if response.success:
+            return
+        if time.monotonic() > deadline:
+            pytest.fail(f'the detector never saw the rack: {response.message}')
+        time.sleep(0.5)
+
+
 def test_a_force_trial_runs_to_a_release_over_urscript(standin, ros_client, tmp_path):
     try:
         _run_trial_and_check(standin, ros_client, tmp_path)
@@ -60,9 +92,11 @@ def test_a_force_trial_runs_to_a_release_over_urscript(standin, ros_client, tmp_
 
 
 def _run_trial_and_check(standin, ros_client, tmp_path):
-    with System(backend='urscript', robot_ip=standin.host, log_dir=tmp_path / 'logs') as _:
+    with System(backend='urscript', robot_ip=standin.host, log_dir=tmp_path / 'logs',
+                params=STALLING_HOST) as _:
         action = SafeActionClient(ros_client.node, InsertVial, '/insert_vial')
         ros_client.wait_for_action(action, '/insert_vial', timeout=60)
+        wait_for_the_camera_pose(ros_client)
         phases = []
         goal = InsertVial.Goal(modality='force', max_attempts=3)
         handle = ros_client.wait_future(
