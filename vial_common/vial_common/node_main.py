@@ -56,4 +56,20 @@ def run_node(make_node, name, start_errors, num_threads, close=None, args=None):
             executor.shutdown(timeout_sec=5.0)
         if node is not None:
             node.destroy_node()
+        shutdown_quietly()
+
+
+def shutdown_quietly():
+    """``rclpy.try_shutdown()``, which may lose a race with rclpy's own SIGINT handler.
+
+    The handler shuts the default context down from a thread of its own; when it does so
+    between try_shutdown's check and its shutdown, rclpy raises RCLError ('rcl_shutdown
+    already called'), and the node exited 1 after a clean Ctrl-C (seen once in a fresh-clone
+    CI). The context is shut down either way.
+    """
+    from rclpy._rclpy_pybind11 import RCLError
+    try:
         rclpy.try_shutdown()
+    except RCLError:
+        if rclpy.ok():
+            raise

@@ -18,6 +18,7 @@ from rclpy.node import Node
 
 from geometry_msgs.msg import Point
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from vial_common.node_main import shutdown_quietly
 from vial_msgs.srv import PlanSearch
 
 from vial_insertion.search import envelope_points, PAPER_SPACING, STRATEGIES
@@ -123,7 +124,7 @@ def main(args=None):
     finally:
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
+        shutdown_quietly()
 
 
 if __name__ == '__main__':
