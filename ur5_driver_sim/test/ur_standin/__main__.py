@@ -16,7 +16,9 @@ with its arguments), ``{"do": "protective_stop"}``, ``{"do": "emergency_stop"}``
 ``{"do": "release_emergency_stop"}``, ``{"do": "offline", "seconds": S}``,
 ``{"do": "lag", "seconds": S}``, ``{"do": "stop_program"}`` (the pendant's stop),
 ``{"do": "gripper", "refuse_activation": bool}``,
-``{"do": "state"}`` (modes, runtime state, clients), ``{"do": "programs"}``.
+``{"do": "state"}`` (modes, runtime state, clients), ``{"do": "programs"}``,
+``{"do": "contact"}`` (the first contact since the last such request: wall time, controller
+time and true force, or null; then forgotten).
 """
 
 import argparse
@@ -108,6 +110,9 @@ class Harness:
         elif do == 'offline':
             c.offline(float(request['seconds']))
             self.gripper.drop_connections()
+        elif do == 'contact':
+            first, c.first_contact = c.first_contact, None
+            return {'first_contact': first}
         elif do == 'stop_program':
             c.stop_program()
         elif do == 'lag':

@@ -101,6 +101,7 @@ ROBOT_BIT_PROGRAM_RUNNING = 1 << 1
 PROTECTIVE_UNLOCK_DELAY = 5.0   # [s] a CB3 refuses to unlock sooner ("5s after occurrence")
 CONTROL_PERIOD = 0.008          # [s] CB3: 125 Hz
 STEADY_SPEED = 1e-3             # [m/s] and [rad/s]: isSteady's threshold here
+CONTACT_FORCE = 1.0             # [N] true external force that counts as a contact begun
 
 
 class SpeedMotion:
@@ -198,6 +199,7 @@ class ControllerStandin:
         self._render_thread = None
         self._state = None
         self.peak_force = 0.0
+        self.first_contact = None     # reset by the harness's "contact" request
 
     # Life ------------------------------------------------------------------------------
 
@@ -586,6 +588,10 @@ class ControllerStandin:
         force, _ = self.cell.external_wrench()
         magnitude = float(np.linalg.norm(force))
         self.peak_force = max(self.peak_force, magnitude)
+        if magnitude > CONTACT_FORCE and self.first_contact is None:
+            # For a latency bench: the wall time a contact began, seen by the true force.
+            self.first_contact = dict(wall=time.time(), time=float(self.cell.time),
+                                      force=magnitude)
         if magnitude > self.protective_force and \
                 self.safety_mode == SAFETY_MODE_NORMAL:
             self.protective_stop(f'TCP force {magnitude:.0f} N over {self.protective_force:g} N')
