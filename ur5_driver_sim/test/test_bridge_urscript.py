@@ -144,6 +144,7 @@ def own(nodes, tmp_path, request):
     address = standin_address(50 + sorted(OWN_CELL).index(request.node.name))
     with StandinProcess(address, log_path=tmp_path / 'standin.log') as standin:
         yield standin, nodes
+        nodes.stop_all()        # the bridge first, while its controller is still there
 
 
 class TestOneCell:
@@ -213,6 +214,7 @@ def test_unreachable_at_start_then_the_controller_comes(nodes, ros_client):
     with StandinProcess(host):
         wait_ready(bridge)
         assert arm.move(dz=0.01).success
+        nodes.stop_all()
 
 
 def test_a_protective_stop_aborts_the_move_and_nothing_resumes(own, ros_client):
@@ -299,6 +301,7 @@ def test_open_goes_to_the_calibrated_opening(nodes, tmp_path, ros_client):
         assert response.width == pytest.approx(0.080, abs=0.001)
         too_wide = ros_client.call(arm.gripper_client, Gripper.Request(command=0, width=0.084))
         assert not too_wide.success and 'width' in too_wide.message
+        nodes.stop_all()
 
 
 def test_a_program_stopped_at_rest_is_uploaded_again_and_nothing_moves(own, ros_client):

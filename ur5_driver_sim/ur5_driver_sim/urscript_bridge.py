@@ -82,6 +82,7 @@ GOAL_TOLERANCE = 0.0005            # [m] a moveL has reached its goal within thi
 # rtde_timeout (which stops a running move): a loaded host may delay a sample at rest.
 STALE_AT_REST = 1.0
 COMMAND_WAIT = 5.0   # [s] the reconnection waits this long for a pending command to return
+CLOSE_WAIT = 2.0     # [s] the shutdown waits this long for the controller to let it go
 
 
 def positive_number(value):
@@ -764,24 +765,40 @@ class UrscriptBridge(Node):
     # Shutdown --------------------------------------------------------------------------
 
     def shutdown(self):
-        """Stop the arm if it moves, end the threads and the control script."""
+        """Stop the arm if it moves, end the threads, the control script and the links.
+
+        Bounded: with the controller gone, ur-rtde's stopScript and disconnect wait for it
+        (10 s, then the test harness's SIGKILL, was seen), so they run in a thread that the
+        exit waits for at most CLOSE_WAIT; the controller's RTDE watchdog stops the program
+        of a bridge that has left.
+        """
         self._running = False
+        self._wake_connection.set()
         move = self._move
         if move is not None and move.end is None:
-            try:
-                self._send_stop(move, 10.0)
-            except RuntimeError:
-                pass
+            self._try_stop(move)
         for thread in (self._state_thread, self._connection_thread):
             thread.join(timeout=3.0)
+        closer = threading.Thread(target=self._close_links, name='close', daemon=True)
+        closer.start()
+        closer.join(CLOSE_WAIT)
+        if closer.is_alive():
+            self.get_logger().warning(
+                f'the controller did not answer the shutdown within {CLOSE_WAIT:g} s; its '
+                'RTDE watchdog stops the program')
+
+    def _close_links(self):
+        if self._gripper is not None:
+            self._gripper.close()
         try:
-            if self._control is not None:
-                with self._command_lock:
+            if self._control is not None and self._control.isConnected() and \
+                    self._command_lock.acquire(timeout=COMMAND_WAIT):
+                try:
                     self._control.stopScript()
                     self._control.disconnect()
+                finally:
+                    self._command_lock.release()
             if self._receive is not None:
                 self._receive.disconnect()
-            if self._gripper is not None:
-                self._gripper.close()
         except RuntimeError:
             pass
