@@ -17,7 +17,7 @@ from ament_index_python.packages import get_package_prefix
 import pytest
 from rosbags.rosbag2 import Reader
 
-from tool_processes import children, Tool, wait_gone
+from tool_processes import children, independent_read, Tool, wait_gone
 from vial_insertion import bagio, campaign, evaluate
 from vial_insertion.recorder import DEFAULT_TOPICS
 
@@ -70,6 +70,9 @@ def test_a_two_trial_campaign_records_every_topic_into_one_bag(tmp_path):
     assert campaign.bag_paths(out) == [bag]
     n = counts(bag)
     assert set(n) == set(DEFAULT_TOPICS)
+    # A reader with no project types opens it from the definitions it embeds (Foxglove, a
+    # merge on another machine).
+    assert independent_read(bag) == n
     assert n[bagio.TRIAL_RESULT_TOPIC] == 2
     assert n['/rack_detector/detection'] == 4      # home image and close-up, per trial
     for topic in STREAMS:
@@ -134,6 +137,9 @@ def test_campaign_killed_interrupted_and_resumed_records_every_trial_once(tmp_pa
     resumed = out / 'bag_resume2'
     assert campaign.bag_paths(out) == [bag, out / 'bag_resume1', resumed]
     assert counts(resumed)[bagio.TRIAL_RESULT_TOPIC] == 1
+    # Killed, interrupted and resumed bags all open without the project's types.
+    for one in (bag, out / 'bag_resume1', resumed):
+        assert independent_read(one) == counts(one), one
     # The recorded results are the ones in results.jsonl, and the evaluation counts both.
     recorded = bagio.read_trial_results(bag) + bagio.read_trial_results(resumed)
     assert [(r['seed'], r['success'], r['attempts']) for r in recorded] == \

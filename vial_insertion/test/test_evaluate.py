@@ -13,8 +13,9 @@ import shutil
 from PIL import Image
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import get_typestore, Stores
+from rosbags.typesys import get_types_from_msg, get_typestore, Stores
 
+from tool_processes import independent_read
 from vial_insertion import bagio, evaluate
 
 
@@ -89,6 +90,30 @@ def test_typestore_has_every_vial_msgs_message():
                  'SlotCandidate', 'TactileContact', 'TrialResult'):
         assert f'vial_msgs/msg/{name}' in typestore.types
     assert bagio.vial_typestore() is typestore   # cached
+
+
+def test_the_embedded_definitions_are_the_interface_files_and_parse_back():
+    text = bagio.interface_msgdef(bagio.TRIAL_RESULT_TYPE)
+    own = (bagio._msg_dir() / 'TrialResult.msg').read_text()
+    assert text.startswith(own)                      # verbatim, comments and quotes kept
+    assert 'string FAILURE_NONE = ""' in own
+    # Then each type it uses, once, after rosbag2's delimiter.
+    names = [line[5:] for line in text.splitlines() if line.startswith('MSG: ')]
+    assert names == ['std_msgs/msg/Header', 'builtin_interfaces/msg/Time',
+                     'geometry_msgs/msg/Point'], names
+    assert text.count('=' * 80 + '\nMSG: ') == 3
+    # Without an interface file, rosbags' text with the string constants quoted again.
+    typestore = bagio.vial_typestore()
+    fallback = bagio._generated_text(typestore, bagio.TRIAL_RESULT_TYPE)
+    parsed = get_types_from_msg(fallback, bagio.TRIAL_RESULT_TYPE)[bagio.TRIAL_RESULT_TYPE]
+    assert parsed[0] == typestore.fielddefs[bagio.TRIAL_RESULT_TYPE][0]
+    assert ('FAILURE_NONE', 'string', '') in parsed[0]
+    assert [f[0] for f in parsed[1]] == \
+        [f[0] for f in typestore.fielddefs[bagio.TRIAL_RESULT_TYPE][1]]
+
+
+def test_a_reader_without_the_project_opens_a_written_bag(bag_a):
+    assert independent_read(bag_a) == {bagio.TRIAL_RESULT_TOPIC: len(RUN_A)}
 
 
 def test_read_back_what_was_written(bag_a):
@@ -340,6 +365,8 @@ def test_a_killed_recorders_bag_is_recovered_up_to_its_last_trial(tmp_path, caps
     recovered = bagio.read_trial_results(tmp_path / 'bag_recovered')
     assert [(r['seed'], r['success'], r['attempts']) for r in recovered] == \
         [(7, True, 1), (8, False, 2), (9, True, 3)]
+    assert independent_read(tmp_path / 'bag_recovered') == \
+        {bagio.TRIAL_RESULT_TOPIC: 3, '/chatter': 300}
     assert '3 trials from 1 bag(s)' in printed
 
 

@@ -112,3 +112,39 @@ def wait_gone(pids, timeout=10.0):
     while survivors(pids) and time.monotonic() < deadline:
         time.sleep(0.1)
     return survivors(pids)
+
+
+# Opens a bag as a user without this project would: rosbags' AnyReader in a Python started
+# isolated (-I: no PYTHONPATH, so no vial_msgs, no vial_insertion), with an empty typestore,
+# the types taken from the definitions the bag embeds; every message deserialized.
+INDEPENDENT_READER = '''
+import sys
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import get_typestore, Stores
+try:
+    import vial_insertion  # noqa: F401
+    sys.exit('the project is importable: not an independent reader')
+except ImportError:
+    pass
+counts = {}
+with AnyReader([__import__('pathlib').Path(p) for p in sys.argv[1:]],
+               default_typestore=get_typestore(Stores.EMPTY)) as reader:
+    for connection in reader.connections:
+        counts.setdefault(connection.topic, 0)
+    for connection, _, raw in reader.messages():
+        reader.deserialize(raw, connection.msgtype)
+        counts[connection.topic] += 1
+print(repr(counts))
+'''
+
+
+def independent_read(*bags):
+    """{topic: messages} of ``bags`` read by rosbags' AnyReader alone; fails saying why not."""
+    import ast
+    import sys
+    done = subprocess.run([sys.executable, '-I', '-c', INDEPENDENT_READER,
+                           *[str(b) for b in bags]], capture_output=True, text=True, timeout=120)
+    if done.returncode != 0:
+        pytest.fail(f'AnyReader, without the project, refused {", ".join(map(str, bags))}:\n'
+                    f'{done.stderr[-2000:]}')
+    return ast.literal_eval(done.stdout.strip().splitlines()[-1])

@@ -24,6 +24,7 @@ import tempfile
 
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores
+from rosbags.interfaces import Nodetype
 
 TRIAL_RESULT_TOPIC = '/insertion/trial_result'
 TRIAL_RESULT_TYPE = 'vial_msgs/msg/TrialResult'
@@ -68,6 +69,80 @@ def vial_typestore():
     typestore = get_typestore(Stores.ROS2_JAZZY)
     typestore.register(types)   # all at once: they may refer to each other
     return typestore
+
+
+def _interface_file(msgtype):
+    """The installed .msg file of ``pkg/msg/Name`` (vial_msgs: also the source tree), or None."""
+    package, _, name = msgtype.split('/')
+    if package == 'vial_msgs':
+        folder = _msg_dir()
+    else:
+        try:
+            from ament_index_python.packages import get_package_share_directory
+            folder = pathlib.Path(get_package_share_directory(package)) / 'msg'
+        except (ImportError, LookupError, ValueError, OSError):
+            return None
+    path = folder / f'{name}.msg'
+    return path if path.is_file() else None
+
+
+def _used_types(typestore, msgtype):
+    """Every message type ``msgtype``'s fields use, recursively, each once, in first use order."""
+    found = []
+
+    def visit(name):
+        for _, (kind, args) in typestore.fielddefs[name][1]:
+            if kind in (Nodetype.ARRAY, Nodetype.SEQUENCE):
+                kind, args = args[0]
+            if kind == Nodetype.NAME and args not in found:
+                found.append(args)
+                visit(args)
+
+    visit(msgtype)
+    return found
+
+
+@functools.lru_cache(maxsize=None)
+def interface_msgdef(msgtype):
+    """The ``ros2msg`` definition of ``msgtype`` that ``ros2 bag record`` embeds in a bag.
+
+    The type's own .msg text first, then each type it uses, once, after a line of 80 '=' and
+    ``MSG: pkg/msg/Name`` (rosbag2's docs/message_definition_encoding.md), each taken from
+    the installed interface file. Not rosbags' ``generate_msgdef``: it writes string constants
+    without their quotes, so that ``string FAILURE_NONE = ""`` became ``string
+    FAILURE_NONE=``, which no parser (rosbags' own AnyReader included) reads back. A type with
+    no interface file on this machine falls back to rosbags' text, its constants quoted.
+    """
+    typestore = vial_typestore()
+    parts = []
+    for k, name in enumerate([msgtype] + _used_types(typestore, msgtype)):
+        path = _interface_file(name)
+        if path is not None:
+            text = path.read_text()
+        else:
+            text = _generated_text(typestore, name)
+        text = text if text.endswith('\n') else text + '\n'
+        parts.append(text if k == 0 else f'{"=" * 80}\nMSG: {name}\n{text}')
+    return ''.join(parts)
+
+
+def _generated_text(typestore, msgtype):
+    """rosbags' definition of one type, with string constants quoted."""
+    lines = []
+    for name, typ, value in typestore.fielddefs[msgtype][0]:
+        if typ == 'string':
+            value = '"' + str(value).replace('\\', '\\\\').replace('"', '\\"') + '"'
+        lines.append(f'{typ} {name}={value}')
+    text, _ = typestore.generate_msgdef(msgtype, ros_version=2)
+    own = text.split('=' * 80)[0].splitlines()
+    lines += [line for line in own if line and '=' not in line]
+    return '\n'.join(lines) + '\n'
+
+
+def add_connection(writer, topic, msgtype, **kwargs):
+    """``writer.add_connection`` with the definition a standard reader parses back."""
+    return writer.add_connection(topic, msgtype, msgdef=interface_msgdef(msgtype),
+                                 rihs01=vial_typestore().hash_rihs01(msgtype), **kwargs)
 
 
 def _bag_dir(path):
@@ -225,8 +300,7 @@ def write_trial_results(path, results, typestore=None):
     path = pathlib.Path(path)
     writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
     with writer:
-        connection = writer.add_connection(TRIAL_RESULT_TOPIC, TRIAL_RESULT_TYPE,
-                                           typestore=typestore)
+        connection = add_connection(writer, TRIAL_RESULT_TOPIC, TRIAL_RESULT_TYPE)
         last = -1
         for index, result in enumerate(results):
             msg = trial_result_message(result, typestore, stamp=float(index))
@@ -305,12 +379,17 @@ def recover_bag(path, output):
             with Reader(repaired) as reader, \
                     Writer(output, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
                 out = {}
+                known = vial_typestore().fielddefs
                 for c in reader.connections:
-                    # Without its summary the file carries no type hash: the definition is
-                    # taken again from our typestore (Jazzy and vial_msgs), else kept as is.
-                    source = {'msgdef': c.msgdef.data, 'rihs01': c.digest} if c.digest else \
-                        {'typestore': vial_typestore()}
-                    out[c.id] = writer.add_connection(c.topic, c.msgtype, **source)
+                    # A type we know (Jazzy's and vial_msgs') gets its definition again from
+                    # the interface files: without its summary the file carries no type hash,
+                    # and a bag written before interface_msgdef embedded an unreadable one.
+                    if c.msgtype in known:
+                        out[c.id] = add_connection(writer, c.topic, c.msgtype)
+                    else:   # kept as it is (without a hash, refused as before)
+                        out[c.id] = writer.add_connection(
+                            c.topic, c.msgtype, msgdef=c.msgdef.data, rihs01=c.digest or None,
+                            typestore=vial_typestore())
                     counts[c.topic] = 0
                 for connection, timestamp, raw in reader.messages():
                     writer.write(out[connection.id], timestamp, raw)

@@ -3,11 +3,13 @@
 What ``ros2 bag record -s mcap`` would do, for the topics of the interface contract (DESIGN
 section 4), with no rosbag2 install: ros2 bag is not served as a wheel, ``rosbags`` is. Every
 topic is subscribed to raw (the CDR bytes as they arrive, no deserialisation) and written with
-its message definition (``bagio.vial_typestore``: the Jazzy types and ours), so that ``ros2 bag
-info``, Foxglove and ``rosbags`` read the bag. Timestamps are the receive time on the system
-clock, as ``ros2 bag record`` stores them: a campaign brings one system up per fingertip kind
-and each starts its simulated clock at zero again, so simulated time would not be monotonic in
-a campaign's bag; the messages' own header stamps keep the simulated time.
+its message definition as ``ros2 bag record`` embeds it (``bagio.interface_msgdef``: the
+installed .msg files of the type and of every type it uses), so that ``ros2 bag info``,
+Foxglove and ``rosbags``' AnyReader, given none of our types, read the bag. Timestamps are
+the receive time on the system clock, as ``ros2 bag record`` stores them: a campaign brings
+one system up per fingertip kind and each starts its simulated clock at zero again, so
+simulated time would not be monotonic in a campaign's bag; the messages' own header stamps
+keep the simulated time.
 
 Raw images (the wrist camera, both DIGITs, the detector's debug image) are recorded only with
 ``record_images`` true: at 0.9 MB a camera frame they would outgrow everything else.
@@ -121,7 +123,6 @@ class Recorder(Node):
         self.get_logger().info(f'recording {len(topics)} topics to {output} (MCAP)')
 
     def _subscribe(self, topics):
-        typestore = bagio.vial_typestore()
         for topic in topics:
             name, cls, reliable = TOPIC_TYPES[topic]
             qos = QoSProfile(depth=100, reliability=QoSReliabilityPolicy.RELIABLE if reliable
@@ -129,7 +130,7 @@ class Recorder(Node):
             if topic == '/sim/truth':
                 # Latched by the bridge: a late recorder still gets the scene of the moment.
                 qos.durability = QoSDurabilityPolicy.TRANSIENT_LOCAL
-            connection = self._writer.add_connection(topic, name, typestore=typestore)
+            connection = bagio.add_connection(self._writer, topic, name)
             self._subscriptions_by_topic[topic] = self.create_subscription(
                 cls, topic, lambda data, c=connection, t=topic: self._write(c, t, data), qos,
                 raw=True)
