@@ -21,14 +21,28 @@ and the figure is from the first 8 ms tick of the stand-in whose true contact fo
 20 % rule) plus the stop. The mujoco path would need the arm's true contact force, which its
 /sim/truth does not carry.
 
+With ``--trial`` (both paths) the whole graph runs ``force`` trials (``vial_system``, the
+shipped parameters; the reference scenario, one scene a seed of ``--seeds``) and every
+descent is a figure: the held vial meets the rack (a rim, a neighbour, or the slot's floor),
+``force_monitor`` stops it. The instants come from the physics of each path, through
+``ur5_driver_sim.contact_log``: the contact's onset (true force over 1 N), the stop reaching
+the motion (``speedStop`` executed by the controller; ``/ur5/stop`` received by the mujoco
+bridge) and the arm at rest (motion ended, TCP under 1 mm/s). Over urscript in wall time (the
+stand-in's clock, the same host's); in the mujoco cell in simulated time at real-time factor 1
+with lockstep on, as ``vial_system`` runs it (the monitor holds simulated time until it has
+judged each sample: the figure does not depend on the host), with the wall time beside it.
+
     . tools/env.sh && python bench/stop_latency.py --backend urscript --trials 10
     . tools/env.sh && python bench/stop_latency.py --backend urscript --trials 10 --silence
     . tools/env.sh && python bench/stop_latency.py --backend mujoco --trials 10
     . tools/env.sh && python bench/stop_latency.py --backend urscript --trials 10 --contact
+    . tools/env.sh && python bench/stop_latency.py --backend urscript --trial --seeds 1-6
+    . tools/env.sh && python bench/stop_latency.py --backend mujoco --trial --seeds 1-6
 """
 
 import argparse
 import copy
+import json
 import os
 import pathlib
 import statistics
@@ -52,8 +66,11 @@ from std_srvs.srv import SetBool, Trigger  # noqa: E402
 from ur_standin.harness import StandinProcess  # noqa: E402
 from vial_common.action_client import SafeActionClient  # noqa: E402
 from vial_common.executors import QueueAwareExecutor  # noqa: E402
-from vial_msgs.action import MoveLinear  # noqa: E402
+from ur5_driver_sim.contact_log import latencies as contact_latencies  # noqa: E402
+from vial_insertion.system import System  # noqa: E402
+from vial_msgs.action import InsertVial, MoveLinear  # noqa: E402
 from vial_msgs.msg import MonitorHeartbeat  # noqa: E402
+from vial_msgs.srv import DetectRack  # noqa: E402
 
 BRIDGE = ROOT / 'install' / 'ur5_driver_sim' / 'lib' / 'ur5_driver_sim' / 'ur5_bridge'
 CONFIG = ROOT / 'install' / 'ur5_driver_sim' / 'share' / 'ur5_driver_sim' / 'config'
@@ -61,6 +78,10 @@ MONITOR = ROOT / 'install' / 'vial_insertion' / 'lib' / 'vial_insertion' / 'forc
 MONITOR_CONFIG = (ROOT / 'install' / 'vial_insertion' / 'share' / 'vial_insertion' / 'config' /
                   'force_monitor.yaml')
 CONTACT_SPEED = 0.02     # [m/s] the orchestrator's motion.descent_speed
+# [N] a descent whose peak true force passed this met the rim, a neighbour or the slot's floor
+# squarely; below, the vial grazed a slot's wall on its way down first and the onset is that
+# graze's (the monitor's 20 % rule fires only on the harder contact that follows).
+HARD_CONTACT = 50.0
 BENCH_ABOVE = 0.04       # [m] TCP height the contact descents start from (pads 10 mm lower)
 
 
@@ -120,6 +141,8 @@ class Client:
 
 
 def run(args):
+    if args.trial:
+        return run_trials(args)
     logs = pathlib.Path(tempfile.mkdtemp(prefix='stop_latency_'))
     standin = None
     if args.backend == 'urscript':
@@ -230,6 +253,116 @@ def contact_trials(args, client, standin, latencies, travelled):
         wait(back.get_result_async(), 20, 'the move back')
 
 
+def run_trials(args):
+    """Force trials of the whole graph; contact to stop and to rest of every descent."""
+    logs = pathlib.Path(tempfile.mkdtemp(prefix='stop_latency_trials_'))
+    clock = 'wall' if args.backend == 'urscript' else 't'
+    client = Client()
+    insert = SafeActionClient(client.node, InsertVial, '/insert_vial')
+    detect = client.node.create_client(DetectRack, '/rack_detector/detect')
+    rows = []
+    try:
+        for seed in args.seeds:
+            folder = logs / f'seed_{seed}'
+            folder.mkdir()
+            records, outcome = force_trial(args, seed, folder, client, insert, detect)
+            for r in records:
+                pair = contact_latencies(r, clock)
+                if pair is None:
+                    continue
+                walls = contact_latencies(r, 'wall')
+                rows.append(dict(seed=seed, to_stop=pair[0], to_rest=pair[1],
+                                 wall_to_rest=walls[1] if walls else None,
+                                 peak=r['peak_force'], stop_by=r['stop_by']))
+                print(f"seed {seed}: contact to stop {1000 * pair[0]:.1f} ms, to rest "
+                      f"{1000 * pair[1]:.1f} ms ({clock}), peak true force "
+                      f"{r['peak_force']:.0f} N, stop: {r['stop_by']}", flush=True)
+            others = [r for r in records if contact_latencies(r, clock) is None]
+            print(f'seed {seed}: {outcome}; {len(records)} guarded moves, {len(others)} '
+                  f'not stopped after a contact (their goal reached, or stopped in the air)',
+                  flush=True)
+    finally:
+        client.close()
+    with open(logs / 'rows.json', 'w') as f:
+        json.dump(rows, f, indent=1)
+    if not rows:
+        print(f'{args.backend}: no descent measured; logs in {logs}')
+        return
+    print(f'{args.backend}, force trials, seeds {args.seeds[0]}-{args.seeds[-1]}: '
+          f'{len(rows)} descents; logs in {logs}')
+    hard = [r for r in rows if r['peak'] >= HARD_CONTACT]
+    for label, group in (('every descent', rows),
+                         (f'descents that met a hard contact (peak >= {HARD_CONTACT:g} N)', hard)):
+        print(f'  {label}: {len(group)}')
+        for name, key in (('contact to stop', 'to_stop'), ('contact to rest', 'to_rest'),
+                          ('contact to rest, wall', 'wall_to_rest'), ('peak force [N]', 'peak')):
+            values = sorted(r[key] for r in group if r[key] is not None)
+            if not values:
+                continue
+            scale = 1.0 if key == 'peak' else 1000.0
+            print(f'    {name}: min {scale * values[0]:.1f} / median '
+                  f'{scale * statistics.median(values):.1f} / max {scale * values[-1]:.1f}')
+    by = sorted({r['stop_by'] for r in rows})
+    print(f'  stops: {", ".join(by)}')
+
+
+def force_trial(args, seed, folder, client, insert, detect):
+    """One force trial on scene ``seed``: (the contact records of its guarded moves, outcome)."""
+    standin, contact_file = None, folder / 'contacts.jsonl'
+    if args.backend == 'urscript':
+        standin = StandinProcess('127.0.0.44', '--camera', '--seed', str(seed),
+                                 log_path=folder / 'standin.log').start()
+        system = System(backend='urscript', robot_ip=standin.host, log_dir=folder)
+    else:
+        system = System(seed=seed, real_time_factor=1.0, log_dir=folder,
+                        params={'ur5_bridge': {'contact_log': str(contact_file)}})
+    try:
+        with system:
+            if not insert.wait_for_server(timeout_sec=60):
+                raise RuntimeError(f'no /insert_vial; see {folder}')
+            wait_for_detection(detect, folder)
+            handle = wait(insert.send_goal_async(InsertVial.Goal(modality='force')), 30,
+                          'the goal response')
+            if not handle.accepted:
+                raise RuntimeError('the force trial was refused')
+            result = wait(handle.get_result_async(), 600, 'the force trial').result
+            outcome = ('inserted' if result.success else
+                       f'not inserted ({result.result.failure_reason}: {result.message})')
+            outcome += f', {result.result.attempts} descents'
+        if standin is not None:
+            records = standin.request('contacts')['records']
+        else:
+            records = [json.loads(line) for line in open(contact_file)]
+    finally:
+        if standin is not None:
+            standin.stop()
+    return records, outcome
+
+
+def wait_for_detection(detect, folder, timeout=60.0):
+    """Until the detector has a frame and a TCP pose (a detection at home moves nothing)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        if detect.wait_for_service(timeout_sec=5):
+            response = wait(detect.call_async(DetectRack.Request(refine=False)), 30, 'detect')
+            if response.success:
+                return
+        if time.monotonic() > deadline:
+            raise RuntimeError(f'the detector never saw the rack; see {folder}')
+        time.sleep(0.5)
+
+
+def seed_list(text):
+    """'1-6' or '1,4,9' -> [1, ..]"""
+    seeds = []
+    for part in text.split(','):
+        low, _, high = part.partition('-')
+        seeds += list(range(int(low), int(high or low) + 1))
+    if not seeds:
+        raise argparse.ArgumentTypeError('no seed')
+    return seeds
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--backend', choices=('urscript', 'mujoco'), default='urscript')
@@ -243,6 +376,10 @@ def main():
     parser.add_argument('--compare', choices=('fifo_mean', 'sample'), default='fifo_mean',
                         help="force_monitor's compare with --contact: the paper's 1 s FIFO "
                              'mean, or each sample (beyond the paper)')
+    parser.add_argument('--trial', action='store_true',
+                        help='whole force trials; every descent a contact-to-rest figure')
+    parser.add_argument('--seeds', type=seed_list, default=seed_list('1-6'),
+                        help="--trial's scenes: '1-6' or '1,4,9'")
     args = parser.parse_args()
     if (args.silence or args.contact) and args.backend != 'urscript':
         parser.error('--silence and --contact are for the urscript path (see the docstring)')

@@ -13,7 +13,7 @@ pytestmark = pytest.mark.ros
 
 MESSAGES = ['ContactEvent', 'MonitorHeartbeat', 'RackDetection', 'SceneTruth', 'SlotCandidate',
             'TactileContact', 'TrialResult']
-SERVICES = ['CalibrateTactile', 'DetectRack', 'Gripper', 'PlanSearch', 'ResetScene',
+SERVICES = ['CalibrateTactile', 'DetectRack', 'GetScene', 'Gripper', 'PlanSearch', 'ResetScene',
             'TriggerInsertion']
 ACTIONS = ['InsertVial', 'MoveLinear']
 

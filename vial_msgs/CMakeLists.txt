@@ -22,6 +22,7 @@ set(srv_files
   "srv/DetectRack.srv"
   "srv/Gripper.srv"
   "srv/PlanSearch.srv"
+  "srv/GetScene.srv"
   "srv/ResetScene.srv"
   "srv/TriggerInsertion.srv"
 )

@@ -18,3 +18,5 @@ ur5_bridge:
     guard_wait: 3.0              # [s wall] a guarded move waits this long for an armed monitor
                                  # (1 s was once too short on a loaded host: the arming heartbeat
                                  # arrived after the refusal)
+    contact_log: ''              # a file: a JSON line a guarded move (contact onset, stop, rest,
+                                 # peak force), for bench/stop_latency.py --trial; '' = off

@@ -1,5 +1,6 @@
 """ur5_bridge (mujoco backend) on a real ROS graph: moves, stops, gripper, resets, refusals."""
 
+import json
 import math
 import threading
 import time
@@ -27,10 +28,16 @@ SPEED, ACCEL = 0.1, 0.5
 
 
 @pytest.fixture(scope='module')
-def bridge(module_nodes):
+def contact_log(tmp_path_factory):
+    return tmp_path_factory.mktemp('bridge') / 'contacts.jsonl'
+
+
+@pytest.fixture(scope='module')
+def bridge(module_nodes, contact_log):
     """One bridge for the module, as fast as the host allows, camera slowed down."""
     proc = module_nodes.start('ur5_driver_sim', 'ur5_bridge',
-                              params={'real_time_factor': 0.0, 'camera_rate': 2.0, 'seed': 3})
+                              params={'real_time_factor': 0.0, 'camera_rate': 2.0, 'seed': 3,
+                                      'contact_log': str(contact_log)})
     client = CellClient('bridge_test_client')
     try:
         client.wait_ready(timeout=60)
@@ -174,6 +181,10 @@ def test_seeded_resets_are_reproducible(cell):
     assert list(first.slot_occupied) == list(second.slot_occupied)
     assert first.rack_height == second.rack_height
     assert first.rack_pose != other.rack_pose
+    # /sim/scene answers with the scene the last reset made, stamped no earlier than it.
+    scene = cell.scene()
+    assert scene.seed == 43 and scene.rack_pose == other.rack_pose
+    assert seconds_of(scene.header.stamp) >= seconds_of(other.header.stamp)
 
 
 @pytest.mark.parametrize('case', ['nan', 'unreachable', 'too_fast', 'zero_speed',
@@ -325,14 +336,22 @@ def _guarded_descent(cell, delay):
     return home[2, 3] - result.final_pose.position.z, monitor.stop_stamp
 
 
-def test_guarded_stop_reaction_does_not_depend_on_host_speed(cell):
+def test_guarded_stop_reaction_does_not_depend_on_host_speed(cell, contact_log):
     """A slow monitor (25 ms a sample, 3x the 8 ms period) stops where a fast one does."""
+    logged = len(contact_log.read_text().splitlines())
     fast_depth, _ = _guarded_descent(cell, delay=0.0)
     fresh_scene(cell, 11)
     slow_depth, _ = _guarded_descent(cell, delay=0.025)
     # 30 mm to the trigger, then at most 0.05^2 / (2 * 2.0) = 0.6 mm to decelerate.
     assert 0.030 <= fast_depth < 0.0315
     assert abs(slow_depth - fast_depth) < 1e-5, (fast_depth, slow_depth)
+    # The bridge's contact log has both descents: stopped in the air, touching nothing, at
+    # rest after the stop (0.05 m/s at 2 m/s^2 takes 25 ms of simulated time).
+    records = [json.loads(line) for line in contact_log.read_text().splitlines()[logged:]]
+    assert len(records) == 2, records
+    for record in records:
+        assert record['onset'] is None and record['stop_by'] == 'stopped by /ur5/stop'
+        assert 0.024 <= record['rest']['t'] - record['stop']['t'] < 0.1, record
 
 
 def test_guarded_move_without_monitor_is_refused(cell):
@@ -351,6 +370,7 @@ def test_guarded_move_without_monitor_is_refused(cell):
     ({'truth_rate': 0.0}, 'truth_rate must be > 0'),
     ({'real_time_factor': -1.0}, 'real_time_factor must be >= 0'),
     ({'max_tool_speed': 3.0}, 'max_tool_speed must be > 0 and <= 1'),
+    ({'contact_log': '/nonexistent/contacts.jsonl'}, 'contact_log: cannot write'),
 ])
 def test_bad_scenario_is_refused_at_start(nodes, params, key):
     proc = nodes.start('ur5_driver_sim', 'ur5_bridge', params=params)

@@ -172,10 +172,12 @@ class TestOneCell:
 
     def test_a_guarded_move_stops_on_request_and_when_its_monitor_falls_silent(
             self, shared, ros_client):
+        standin, _ = shared
         arm = Arm(ros_client)
         for _ in range(5):
             arm.beat()
             time.sleep(0.02)
+        standin.request('contacts')              # forget the moves of earlier tests
         z0 = arm.pose().position.z
         handle = arm.send(dz=-0.05, speed=0.01, guarded=True)
         for _ in range(25):                      # a monitor acknowledging for 0.5 s
@@ -198,6 +200,13 @@ class TestOneCell:
         assert result.error_code == ERROR_NO_MONITOR, result.message
         assert 'silent' in result.message and time.monotonic() - t0 < 2.0
         arm.beat(armed=False)
+        # The controller's contact log: two guarded (speedL) moves, both ended by speedStop
+        # in the air, touching nothing, each at rest after its stop.
+        records = standin.request('contacts')['records']
+        assert [r['stop_by'] for r in records] == ['speedStop', 'speedStop'], records
+        for record in records:
+            assert record['onset'] is None
+            assert 0.0 <= record['rest']['wall'] - record['stop']['wall'] < 0.5, record
 
 
 def test_unreachable_at_start_then_the_controller_comes(nodes, ros_client):

@@ -149,6 +149,22 @@ class ArmController:
         self._settle_deadline = None
         self.outcome = None
 
+    @property
+    def commanding(self):
+        """True while the running move's path still moves the joint targets.
+
+        False in the settle wait after it (``settle_time``): the target holds still there, and
+        an arm pressed on a rim by a stopped move is at rest although the move has not ended.
+        """
+        return self._move is not None and not self._move.is_finished(self._cell.time - self._t0)
+
+    @property
+    def stopped_by(self):
+        """The first stop's message while the running move decelerates to rest, else None."""
+        if self._move is None or self._pending_code is None:
+            return None
+        return self._pending_message
+
     def stop(self, code=ERROR_STOPPED, message='stopped by request', deceleration=None):
         """Decelerate the running move to rest on its line (stopl); False if none runs."""
         if self._move is None:

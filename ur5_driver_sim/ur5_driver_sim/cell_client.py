@@ -19,7 +19,7 @@ from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 from vial_msgs.action import MoveLinear
 from vial_msgs.msg import SceneTruth
-from vial_msgs.srv import Gripper, ResetScene
+from vial_msgs.srv import GetScene, Gripper, ResetScene
 
 from ur5_driver_sim.bridge_messages import matrix_of, pose_msg, seconds_of
 
@@ -42,6 +42,7 @@ class CellClient:
         self._stop = self.node.create_client(Trigger, '/ur5/stop')
         self._gripper = self.node.create_client(Gripper, '/ur5/gripper')
         self._reset = self.node.create_client(ResetScene, '/sim/reset')
+        self._scene = self.node.create_client(GetScene, '/sim/scene')
         self._latest = {}
         self._cond = threading.Condition()
         latched = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
@@ -118,6 +119,11 @@ class CellClient:
         """Reset the scene; return the ResetScene response."""
         return self._wait(self._reset.call_async(ResetScene.Request(seed=seed)), timeout,
                           '/sim/reset')
+
+    def scene(self, timeout=30.0):
+        """The scene now (the GetScene response's SceneTruth)."""
+        return self._wait(self._scene.call_async(GetScene.Request()), timeout,
+                          '/sim/scene').truth
 
     def gripper(self, command, width=0.0, speed=0.0, force=0.0, timeout=30.0):
         """Send a gripper command; return the Gripper response."""

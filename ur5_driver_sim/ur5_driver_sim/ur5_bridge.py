@@ -4,11 +4,13 @@ Backend ``mujoco`` (the default) runs the simulated cell of ``cell.Cell``: it pu
 ``/clock``, the arm's state, its force estimate, the wrist camera, the two DIGIT fingertips'
 images when the scenario fits them (``/digit/left/image_raw``, ``/digit/right/image_raw``) and
 ``/sim/truth``, and serves
-``/ur5/move_linear``, ``/ur5/stop``, ``/ur5/gripper`` and ``/sim/reset``. The simulation runs
+``/ur5/move_linear``, ``/ur5/stop``, ``/ur5/gripper``, ``/sim/reset`` and ``/sim/scene`` (the
+scene now, after every reset answered before the call). The simulation runs
 in a thread of its own, one control period (8 ms, the UR's 125 Hz) per iteration, paced to
 ``real_time_factor`` and held in lockstep with armed monitors (see ``sim_clock``).
 """
 
+import json
 import math
 import threading
 import time
@@ -28,7 +30,7 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_srvs.srv import Trigger
 from vial_msgs.action import MoveLinear
 from vial_msgs.msg import MonitorHeartbeat, SceneTruth
-from vial_msgs.srv import Gripper, ResetScene
+from vial_msgs.srv import GetScene, Gripper, ResetScene
 from vial_common.node_main import run_node
 
 from ur5_driver_sim import arm_controller
@@ -37,6 +39,7 @@ from ur5_driver_sim.bridge_messages import accept_one_move, CommandSlot, image_m
 from ur5_driver_sim.bridge_messages import pose_msg, seconds_of, serve_gripper, stamp_of
 from ur5_driver_sim.cell import Cell
 from ur5_driver_sim.cell_model import DIGIT_SENSORS
+from ur5_driver_sim.contact_log import GuardedContactLog
 from ur5_driver_sim.scenario import load_scenario, ScenarioError
 from ur5_driver_sim.sim_clock import LockstepGate, Pacer
 from ur5_driver_sim.wrench_model import WrenchEstimate
@@ -75,6 +78,15 @@ class Ur5Bridge(Node):
         # the other nodes on two cores that made each sample's round trip 0.3-0.8 s.
         self._heartbeat_seen = threading.Event()
         self._running = True
+        # Each guarded move's contact onset, stop and rest, when a file is named for them.
+        self._contact_path = self.get_parameter('contact_log').value
+        self._contact_log = None
+        if self._contact_path:
+            try:
+                open(self._contact_path, 'a').close()
+            except OSError as e:
+                raise RuntimeError(f'contact_log: cannot write {self._contact_path!r}: {e}')
+            self._contact_log = GuardedContactLog()
         # The cell renders with an EGL context, which is bound to the thread that made it:
         # the simulation thread builds the cell and is the only one that steps or renders it.
         self.cell = None
@@ -121,6 +133,9 @@ class Ur5Bridge(Node):
         declare('stop_deceleration', 2.0, 'deceleration of /ur5/stop and cancel [m/s^2]')
         declare('protective_force', 150.0, 'protective stop above this TCP force [N] '
                 '(UR5 CB3 default safety limit)')
+        self.declare_parameter('contact_log', '', ParameterDescriptor(
+            description="file to append, a JSON line a guarded move, its contact onset, stop "
+                        "and rest (simulated and wall time); '' = off", read_only=True))
         # Per-parameter scenario overrides: -p scene.target_rack.rows:=3
         for name, value in self._scene_overrides_from_cli().items():
             self.declare_parameter(
@@ -204,6 +219,7 @@ class Ur5Bridge(Node):
         self.create_service(Trigger, '/ur5/stop', self._on_stop, callback_group=services)
         self.create_service(Gripper, '/ur5/gripper', self._on_gripper, callback_group=waiting)
         self.create_service(ResetScene, '/sim/reset', self._on_reset, callback_group=waiting)
+        self.create_service(GetScene, '/sim/scene', self._on_scene, callback_group=waiting)
         self._move_server = ActionServer(
             self, MoveLinear, '/ur5/move_linear', execute_callback=self._execute_move,
             goal_callback=self._on_move_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
@@ -279,12 +295,34 @@ class Ur5Bridge(Node):
                     self.cell.control_step()
                     self._publish_state()
                     self._arm.after_step(self._true_force)
+                    if self._contact_log is not None:
+                        self._log_contact()
                 self._pacer.wait(self.now())
         except Exception as e:  # noqa: B902 - a dead sim thread must say why, loudly
             if not self._running or not rclpy.ok(context=self.context):
                 return  # Ctrl-C shut the context down under a publish: a normal exit
             self.get_logger().fatal(f'simulation thread died: {e!r}')
             raise
+
+    def _stop_arm(self, code, message):
+        """Stop the running move (the lock held); the contact log notes when it landed."""
+        stopped = self._arm.stop(code, message)
+        if stopped and self._contact_log is not None:
+            self._contact_log.stop(self.now(), time.time(), message)
+        return stopped
+
+    def _log_contact(self):
+        now, wall = self.now(), time.time()
+        if self._arm.stopped_by is not None:
+            # A stop from within the tick (the protective stop); the others noted themselves.
+            self._contact_log.stop(now, wall, self._arm.stopped_by)
+        self._contact_log.tick(now, wall, float(np.linalg.norm(self._true_force)),
+                               self.cell.tcp_pose()[:3, 3], moving=self._arm.commanding)
+        finished = self._contact_log.take()
+        if finished:
+            with open(self._contact_path, 'a') as f:
+                for record in finished:
+                    f.write(json.dumps(record) + '\n')
 
     def now(self):
         """Simulated time of the cell [s], monotonic across resets (what /clock says)."""
@@ -310,7 +348,7 @@ class Ur5Bridge(Node):
                     f"monitor '{monitor}' armed on {topic} went silent for more than "
                     f'{self._gate.timeout:g} s: stopping the arm and dropping it')
                 with self._lock:
-                    self._arm.stop(arm_controller.ERROR_NO_MONITOR,
+                    self._stop_arm(arm_controller.ERROR_NO_MONITOR,
                                    f"monitor '{monitor}' went silent while armed")
             self._heartbeat_seen.wait(0.01)
 
@@ -434,6 +472,8 @@ class Ur5Bridge(Node):
                             'guarded move refused: no monitor is armed')
                 with self._lock:
                     self._arm.start(target, goal.speed, goal.acceleration)
+                    if goal.guarded and self._contact_log is not None:
+                        self._contact_log.begin(self.now(), time.time())
             except (ValueError, arm_controller.MoveRejected) as e:
                 code = getattr(e, 'code', arm_controller.ERROR_UNREACHABLE)
                 result.error_code = code
@@ -452,7 +492,7 @@ class Ur5Bridge(Node):
                         break
                     if handle.is_cancel_requested and not canceled:
                         canceled = True
-                        self._arm.stop(arm_controller.ERROR_CANCELED, 'move canceled')
+                        self._stop_arm(arm_controller.ERROR_CANCELED, 'move canceled')
                     feedback.current_pose = pose_msg(self.cell.tcp_pose())
                     feedback.progress = self._arm.progress()
                     feedback.speed = self._arm.commanded_speed()
@@ -478,7 +518,7 @@ class Ur5Bridge(Node):
 
     def _on_stop(self, request, response):
         with self._lock:
-            stopped = self._arm.stop(arm_controller.ERROR_STOPPED, 'stopped by /ur5/stop')
+            stopped = self._stop_arm(arm_controller.ERROR_STOPPED, 'stopped by /ur5/stop')
             t = self.now()
         response.success = True
         response.message = (f'decelerating to rest at t={t:.3f} s' if stopped
@@ -526,6 +566,11 @@ class Ur5Bridge(Node):
         response.success = True
         response.message = f'scene reset with seed {request.seed}'
         self.get_logger().info(response.message)
+        return response
+
+    def _on_scene(self, request, response):
+        with self._lock:
+            response.truth = self._truth_msg(self.cell.truth(), stamp_of(self.now()))
         return response
 
     # Shutdown --------------------------------------------------------------------------

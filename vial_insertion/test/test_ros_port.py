@@ -53,3 +53,25 @@ def test_no_usable_contact_is_a_port_error_naming_each_sensor_reason():
     with pytest.raises(workflow.PortError, match='left: left went silent'):
         ros_port.in_hand_position(silent, 3)
     assert ros_port.in_hand_position(contacts[:11], 3) is None    # 11 < 4 x 3: keep waiting
+
+
+def _truth(seed, stamp):
+    from vial_msgs.msg import SceneTruth
+    msg = SceneTruth(seed=seed)
+    msg.header.stamp.sec = int(stamp)
+    msg.header.stamp.nanosec = int(round((stamp - int(stamp)) * 1e9))
+    return msg
+
+
+def test_a_truth_from_before_the_trials_scene_is_never_taken():
+    # The reset to seed 1001 was answered at t = 50.0; this node's clock lags at 49.9, and the
+    # newest truth it holds is the previous scene's at 49.96: no older than its clock.
+    stale, fresh = _truth(1000, 49.96), _truth(1001, 50.02)
+    assert ros_port.truth_of_scene(stale, 49.9, None)             # the old rule took it
+    scene = (1001, 50.0)                                          # /sim/scene's answer
+    assert not ros_port.truth_of_scene(stale, 49.9, scene)        # wait for a newer one
+    assert ros_port.truth_of_scene(fresh, 49.9, scene)
+    assert not ros_port.truth_of_scene(fresh, 50.1, scene)        # older than the call
+    # The same seed reset again under the trial cannot be told apart; another seed can.
+    with pytest.raises(workflow.PortError, match='seed 1002.*seed 1001.*reset under the trial'):
+        ros_port.truth_of_scene(_truth(1002, 60.0), 55.0, scene)

@@ -291,7 +291,8 @@ class Orchestrator(Node):
         seed = 0
         if self.port.use_truth:
             try:
-                seed = int(self.port.truth_msg().seed)
+                # The scene this trial runs on, pinned: no truth of another one is used.
+                seed = int(self.port.scene().seed)
             except workflow.PortError as e:
                 return self._refused(modality, f'no scene truth: {e}')
         log.info(f'{modality} trial starting (scene seed {seed}, max_attempts '

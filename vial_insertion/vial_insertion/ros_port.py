@@ -9,7 +9,8 @@
   events on ``/force_monitor/contact``; ``/digit_tracker/{capture_reference,set_neutral,arm}``
   and the tracker's stop events on ``/digit_tracker/contact``; the vial's calibrated in-hand
   position from ``/tactile/contact`` (``tactile_position``);
-- truth: ``/sim/truth`` (simulation only; ``truth()`` is None when ``use_truth`` is off);
+- truth: ``/sim/truth`` (simulation only; ``truth()`` is None when ``use_truth`` is off), of
+  the scene ``scene()`` pinned at the trial's start through ``/sim/scene``;
 - time: the node clock (``/clock`` with ``use_sim_time``).
 
 Every call blocks the calling thread (the trial's, an action or service callback) on futures
@@ -40,7 +41,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from vial_msgs.action import MoveLinear
 from vial_msgs.msg import ContactEvent, SceneTruth, TactileContact
-from vial_msgs.srv import DetectRack, Gripper, PlanSearch
+from vial_msgs.srv import DetectRack, GetScene, Gripper, PlanSearch
 
 from vial_common import transforms
 from vial_insertion import workflow
@@ -124,6 +125,32 @@ def pose_of(T):
     return pose
 
 
+def truth_of_scene(msg, now, scene):
+    """Whether a SceneTruth may be used at node time ``now`` [s] in a trial on ``scene``.
+
+    ``scene``: (seed, stamp [s]) of the bridge's answer to ``/sim/scene`` at the trial's
+    start, or None. True: use it; False: too old, wait for a newer one. A message of another
+    seed stamped after the scene was pinned means the scene was reset under the trial:
+    ``workflow.PortError``, never a trial judged from another scene's truth.
+
+    Why the pin: under load this node's clock can lag ``/clock``, and a truth published just
+    before the reset that began this trial's scene is then "no older than the call" and of the
+    previous scene (seen: a trial labelled with the previous seed). The answer to a call made
+    after the reset was answered is stamped after it: anything older is of a scene before.
+    """
+    stamp = seconds_of(msg.header.stamp)
+    if scene is None:
+        return stamp >= now - 1e-9
+    seed, since = scene
+    if stamp < max(now, since) - 1e-9:
+        return False
+    if int(msg.seed) != int(seed):
+        raise workflow.PortError(f'/sim/truth is of the scene of seed {msg.seed}, not of '
+                                 f"this trial's (seed {seed}): the scene was reset under the "
+                                 'trial')
+    return True
+
+
 class _Events:
     """Stop events of one monitor since it was last armed."""
 
@@ -162,6 +189,7 @@ class RosCellPort:
         self._last_stopped = False
         self._feedback = None
         self._cancelled = None
+        self._scene = None           # (seed, stamp) of this trial's scene, from /sim/scene
         group = ReentrantCallbackGroup()
         self._move = SafeActionClient(node, MoveLinear, MOVE_ACTION, callback_group=group)
         self._clients = {}
@@ -170,7 +198,9 @@ class RosCellPort:
                           ('/force_monitor/arm', SetBool),
                           ('/digit_tracker/capture_reference', Trigger),
                           ('/digit_tracker/set_neutral', Trigger),
-                          ('/digit_tracker/arm', SetBool)):
+                          ('/digit_tracker/arm', SetBool), ('/sim/scene', GetScene)):
+            if name.startswith('/sim/') and not use_truth:
+                continue            # the simulated cell's, absent on a real one
             self._clients[name] = node.create_client(srv, name, callback_group=group)
         # Reliable, as the bridge publishes them; deep enough for a callback that lags.
         reliable = QoSProfile(depth=50, reliability=QoSReliabilityPolicy.RELIABLE)
@@ -211,8 +241,23 @@ class RosCellPort:
         self._feedback = feedback
         self._cancelled = cancelled
         self._last_stopped = False
+        self._scene = None
         for events in self._events.values():
             events.items, events.armed_at, events.armed = [], None, False
+
+    def scene(self):
+        """Pin this trial's scene (simulation): its truth now, from ``/sim/scene``.
+
+        Every later ``truth_msg`` of the trial is of this scene, stamped no earlier than this
+        answer (``truth_of_scene``). PortError / PortTimeout when the bridge does not answer.
+        """
+        msg = self._call('/sim/scene', GetScene.Request()).truth
+        self._scene = (int(msg.seed), seconds_of(msg.header.stamp))
+        with self._cond:
+            latest = self._latest.get('truth')
+            if latest is None or seconds_of(latest.header.stamp) < self._scene[1]:
+                self._store('truth', msg)     # no need to wait for the topic's next one
+        return msg
 
     @property
     def use_truth(self):
@@ -220,8 +265,10 @@ class RosCellPort:
         return self._use_truth
 
     def truth_msg(self):
-        """Return the SceneTruth message no older than the call (PortTimeout otherwise)."""
-        return self._fresh('truth', '/sim/truth')
+        """Return the SceneTruth message no older than the call, of the trial's scene once
+        ``scene`` pinned it (PortTimeout when none comes; PortError from another scene)."""
+        return self._fresh('truth', '/sim/truth',
+                           lambda msg, now: truth_of_scene(msg, now, self._scene))
 
     def _store(self, key, msg):
         with self._cond:
@@ -242,14 +289,17 @@ class RosCellPort:
             self._contacts.append(msg)
             self._cond.notify_all()
 
-    def _fresh(self, key, what):
-        """Return the newest ``key`` message stamped at or after the node clock of the call."""
+    def _fresh(self, key, what, accept=None):
+        """Return the newest ``key`` message stamped at or after the node clock of the call
+        (or that ``accept(msg, now)`` takes)."""
         now = self.now()
         deadline = time.monotonic() + self._state_timeout
         with self._cond:
             while True:
                 msg = self._latest.get(key)
-                if msg is not None and seconds_of(msg.header.stamp) >= now - 1e-9:
+                if msg is not None and (
+                        accept(msg, now) if accept is not None
+                        else seconds_of(msg.header.stamp) >= now - 1e-9):
                     return msg
                 left = deadline - time.monotonic()
                 if left <= 0.0:

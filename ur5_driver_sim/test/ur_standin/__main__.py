@@ -18,7 +18,8 @@ with its arguments), ``{"do": "protective_stop"}``, ``{"do": "emergency_stop"}``
 ``{"do": "gripper", "refuse_activation": bool}``,
 ``{"do": "state"}`` (modes, runtime state, clients), ``{"do": "programs"}``,
 ``{"do": "contact"}`` (the first contact since the last such request: wall time, controller
-time and true force, or null; then forgotten).
+time and true force, or null; then forgotten), ``{"do": "contacts"}`` (each guarded move's
+contact onset, stop and rest since the last such request: ``ur5_driver_sim.contact_log``).
 """
 
 import argparse
@@ -113,6 +114,8 @@ class Harness:
         elif do == 'contact':
             first, c.first_contact = c.first_contact, None
             return {'first_contact': first}
+        elif do == 'contacts':
+            return {'records': c.contact_records()}
         elif do == 'stop_program':
             c.stop_program()
         elif do == 'lag':

@@ -51,6 +51,7 @@ import mujoco
 import numpy as np
 
 from ur5_driver_sim import arm_controller, kinematics
+from ur5_driver_sim.contact_log import GuardedContactLog
 from ur5_driver_sim.cell import Cell
 from ur5_driver_sim.scenario import load_scenario
 from ur5_driver_sim.wrench_model import WrenchEstimate
@@ -200,6 +201,8 @@ class ControllerStandin:
         self._state = None
         self.peak_force = 0.0
         self.first_contact = None     # reset by the harness's "contact" request
+        # Each guarded (speedL) move's contact onset, stop and rest, read by "contacts".
+        self.contact_log = GuardedContactLog()
 
     # Life ------------------------------------------------------------------------------
 
@@ -234,12 +237,18 @@ class ControllerStandin:
     def __exit__(self, *exc):
         self.stop()
 
+    def contact_records(self):
+        """Each guarded move's contact onset, stop and rest since the last call (and forget)."""
+        with self._lock:
+            return self.contact_log.take()
+
     # Faults a test injects -------------------------------------------------------------
 
     def protective_stop(self, reason='requested'):
         with self._lock:
             if self.safety_mode != SAFETY_MODE_PROTECTIVE_STOP:
                 self._log(f'protective stop: {reason}')
+                self.contact_log.stop(self.cell.time, time.time(), f'protective stop: {reason}')
                 self.safety_mode = SAFETY_MODE_PROTECTIVE_STOP
                 self._protective_since = time.monotonic()
                 self._halt_motion()
@@ -495,10 +504,12 @@ class ControllerStandin:
             if not self.commands or self.commands[-1][1:] != (name, args):
                 self.commands.append((t, name, args))
             if self._speed is None or self._speed.stopping:
+                self.contact_log.begin(self.cell.time, time.time())
                 self._speed = SpeedMotion(self.cell.tcp_pose(), self.cell.joint_targets())
             self._speed.command(xd, acceleration)
         elif cmd == CMD_SPEED_STOP:
             self.commands.append((t, name, dict(deceleration=self._double(0))))
+            self.contact_log.stop(self.cell.time, time.time(), 'speedStop')
             if self._speed is not None:
                 self._speed.stop(self._double(0))
                 self._pending_done = lambda: self._speed is None
@@ -554,6 +565,7 @@ class ControllerStandin:
 
     def _halt_motion(self):
         """What a stop category 1/2 does: hold the arm where it is, now."""
+        self.contact_log.stop(self.cell.time, time.time(), 'motion halted')
         self._pending_done = None
         self._speed = None
         self._async_move = False
@@ -595,6 +607,8 @@ class ControllerStandin:
         if magnitude > self.protective_force and \
                 self.safety_mode == SAFETY_MODE_NORMAL:
             self.protective_stop(f'TCP force {magnitude:.0f} N over {self.protective_force:g} N')
+        self.contact_log.tick(self.cell.time, time.time(), magnitude,
+                              self.cell.tcp_pose()[:3, 3], moving=self._speed is not None)
 
     # Outputs ---------------------------------------------------------------------------
 
