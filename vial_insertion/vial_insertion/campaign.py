@@ -24,6 +24,11 @@ The output directory holds:
   bags at the end;
 - ``logs/``: every node's log.
 
+Shards: ``--shard K/N`` runs scenes k with ``k % N == K - 1`` only (same seeds, every modality
+on each), into its own output; ``vial_evaluate`` given the shards' directories makes the table
+of the whole campaign. ``--shards N --jobs J`` runs the N shards here, J at once, each system
+on a ROS domain of its own, into ``OUTPUT/shard_K_of_N`` and evaluates them together.
+
 ``--set KEY=VALUE`` overrides a scenario value (repeatable); an unknown key or a bad value is
 refused before anything starts. A campaign started while another system of the cell is up on
 the same ROS domain is refused (``vial_system``). Ctrl-C or SIGTERM stops the trial, takes the
@@ -54,7 +59,8 @@ RESULTS_FILE = 'results.jsonl'
 BAG_NAME = 'bag'
 # Keys of campaign.json that a resumed campaign must share with the one it continues.
 IDENTITY_KEYS = ('modalities', 'trials', 'seed', 'scenario', 'overrides', 'record_images',
-                 'real_time_factor')
+                 'real_time_factor', 'shard')
+MAX_DOMAIN = 101
 RECORDER_READY_TIMEOUT = 30.0   # [s wall] for vial_recorder to subscribe
 # [s wall] for vial_recorder to write a trial result the orchestrator published before it
 # answered the goal: milliseconds on a quiet host, a few hundred on a loaded 2-core one.
@@ -98,13 +104,39 @@ def read_results(path):
     return records
 
 
-def plan(names, trials):
-    """Return the campaign's trials in run order: (fingertips, modality, k)."""
+def parse_shard(text):
+    """'K/N' (1 <= K <= N) -> (K, N); ValueError saying what is wrong."""
+    head, slash, tail = str(text).partition('/')
+    try:
+        k, n = int(head), int(tail)
+    except ValueError:
+        k = n = None
+    if not slash or k is None or not 1 <= k <= n:
+        raise ValueError(f'--shard {text!r}: give K/N with 1 <= K <= N, e.g. 2/8')
+    return k, n
+
+
+def shard_scenes(trials, shard=None):
+    """The scene indices k (seed + k) of a shard (K, N): every N-th from K - 1; all for None.
+
+    Interleaved, not in blocks: each shard gets scenes from the whole seed range, and the
+    shards' run times stay alike (scenes near each other are not alike in cost anyway).
+    The N shards' scenes are disjoint and together the whole campaign's.
+    """
+    if shard is None:
+        return list(range(trials))
+    k, n = shard
+    return list(range(k - 1, trials, n))
+
+
+def plan(names, trials, shard=None):
+    """Return the campaign's (or its shard's) trials in run order: (fingertips, modality, k)."""
     groups = collections.OrderedDict()
     for name in names:
         groups.setdefault(FINGERTIPS[name], []).append(name)
+    scenes = shard_scenes(trials, shard)
     return [(tips, name, k) for tips, group in groups.items() for name in group
-            for k in range(trials)]
+            for k in scenes]
 
 
 def bag_paths(output):
@@ -280,9 +312,10 @@ def _progress(total, initial):
 def run(identity, output, resume=False, log=print, progress=True):
     """Run (or resume) the campaign; return the Campaign with every finished record."""
     campaign = Campaign(output, identity, resume)
-    todo = [t for t in plan(identity['modalities'], identity['trials'])
-            if (t[1], t[2]) not in campaign.done()]
-    total = len(identity['modalities']) * identity['trials']
+    shard = tuple(identity['shard']) if identity.get('shard') else None
+    whole = plan(identity['modalities'], identity['trials'], shard)
+    todo = [t for t in whole if (t[1], t[2]) not in campaign.done()]
+    total = len(whole)
     if not todo:
         log(f'campaign {campaign.output}: all {total} trials are done')
         return campaign
@@ -383,6 +416,19 @@ def _parser():
                              'runs of this many for Table I\'s mean and std (default 10)')
     parser.add_argument('--paper', action='store_true',
                         help="print the paper's Table I beside the campaign's")
+    parser.add_argument('--shard', metavar='K/N',
+                        help='run only the K-th of N disjoint slices of the scenes (every N-th '
+                             'scene from K - 1, the seeds the whole campaign would use), e.g. '
+                             'one task of a Slurm job array; merge with vial_evaluate')
+    parser.add_argument('--shards', type=int, metavar='N',
+                        help='run the campaign as N shards on this machine, --jobs at once, '
+                             'into --output/shard_K_of_N, and evaluate them together')
+    parser.add_argument('--jobs', type=int, default=1, metavar='J',
+                        help='with --shards: shards run at once, each system on a ROS domain '
+                             'of its own (default 1)')
+    parser.add_argument('--domain-base', type=int, metavar='D',
+                        help='with --shards: the J running shards use ROS domains D..D+J-1 '
+                             '(default: ROS_DOMAIN_ID + 1)')
     return parser
 
 
@@ -398,6 +444,19 @@ def main(argv=None):
     if args.trials < 1 or args.runs_of < 1:
         print('vial_campaign: --trials and --runs-of must be >= 1', file=sys.stderr)
         return 2
+    shard = None
+    try:
+        if args.shard is not None:
+            if args.shards is not None:
+                raise ValueError('--shard K/N runs one shard, --shards N all of them: not both')
+            shard = parse_shard(args.shard)
+        elif args.shards is not None:
+            domains = shard_domains(args.shards, args.jobs, args.domain_base)
+        elif args.jobs != 1 or args.domain_base is not None:
+            raise ValueError('--jobs and --domain-base go with --shards N')
+    except ValueError as e:
+        print(f'vial_campaign: {e}', file=sys.stderr)
+        return 2
     try:
         overrides = dict(parse_assignment(text) for text in args.set)
         if FINGERTIPS_KEY in overrides:
@@ -411,7 +470,8 @@ def main(argv=None):
         return 2
     identity = {'modalities': names, 'trials': args.trials, 'seed': args.seed,
                 'scenario': args.scenario, 'overrides': overrides,
-                'record_images': args.record_images, 'real_time_factor': args.real_time_factor}
+                'record_images': args.record_images, 'real_time_factor': args.real_time_factor,
+                'shard': list(shard) if shard else None}
 
     def on_signal(signum, frame):
         raise KeyboardInterrupt
@@ -420,6 +480,8 @@ def main(argv=None):
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     out = (lambda line: print(line, flush=True))
+    if args.shards is not None:
+        return run_shards(argv if argv is not None else sys.argv[1:], args, domains, out)
     try:
         campaign = run(identity, args.output, args.resume, out, progress=not args.no_progress)
     except CampaignError as e:
@@ -435,26 +497,153 @@ def main(argv=None):
     return report(campaign.output, args.runs_of, paper=args.paper, out=out)
 
 
-def report(output, runs_of, paper=False, out=print):
-    """Evaluate the campaign's bags: print the table, write it and the figures; exit code."""
+def is_campaign(path):
+    """Whether ``path`` is a campaign directory (it has campaign.json)."""
+    return (pathlib.Path(path) / CAMPAIGN_FILE).is_file()
+
+
+def campaign_trials(output):
+    """(bags, listed) of a campaign directory: its bags in order, and the set of
+    (absolute bag path, modality, seed) of the trials its results.jsonl lists.
+
+    A bag can hold one trial more than the list: a campaign killed between the recorder's
+    write and the record's runs that trial again on --resume, into the next bag, and it must
+    not count twice; ``listed`` is what a table keeps.
+    """
+    output = pathlib.Path(output)
+    bags = bag_paths(output)
+    listed = {(str((output / r['bag']).resolve()), r['modality'], r['seed'])
+              for r in read_results(output / RESULTS_FILE)}
+    return bags, listed
+
+
+def listed_trial(listed):
+    """The ``keep`` predicate of ``evaluate`` for the trials of ``campaign_trials``."""
+    return lambda r: (str(pathlib.Path(r['bag']).resolve()), r['modality'], r['seed']) in listed
+
+
+def report(outputs, runs_of, paper=False, out=print, evaluation=None):
+    """Evaluate campaigns' bags together (one campaign, or the shards of one): print the
+    table, write it and the figures into ``evaluation`` (default: the first campaign's
+    evaluation/); return the exit code."""
     from vial_insertion import evaluate
-    bags = [str(p) for p in bag_paths(output)]
-    # The trials of results.jsonl, each in the bag it names. A bag can hold one more: a
-    # campaign killed between the recorder's write and the record's is run again on --resume,
-    # into the next bag, and must not count twice.
-    listed = {(r['bag'], r['modality'], r['seed'])
-              for r in read_results(pathlib.Path(output) / RESULTS_FILE)}
+    outputs = [outputs] if isinstance(outputs, (str, pathlib.Path)) else list(outputs)
+    bags, listed = [], set()
+    for output in outputs:
+        more, names = campaign_trials(output)
+        bags += [str(p) for p in more]
+        listed |= names
+    folder = pathlib.Path(evaluation or pathlib.Path(outputs[0]) / 'evaluation')
     try:
-        evaluate.evaluate(bags, runs_of, pathlib.Path(output) / 'evaluation', paper,
-                          keep=lambda r: (pathlib.Path(r['bag']).name, r['modality'],
-                                          r['seed']) in listed)
+        evaluate.evaluate(bags, runs_of, folder, paper, keep=listed_trial(listed))
         code = 0
     except (evaluate.bagio.BagError, OSError) as err:
         print(f'vial_campaign: cannot evaluate the campaign: {err}', file=sys.stderr)
         code = 2
     sys.stdout.flush()
-    out(f'bags: {", ".join(bags)}; results: {pathlib.Path(output) / RESULTS_FILE}')
+    results = ', '.join(str(pathlib.Path(o) / RESULTS_FILE) for o in outputs)
+    out(f'bags: {", ".join(bags)}; results: {results}')
     return code
+
+
+def shard_domains(shards, jobs, base=None):
+    """The ROS domains of the ``jobs`` shards that run at once; ValueError when impossible.
+
+    One a job slot, not one a shard: a shard that ends frees its domain for the next. They
+    start at ``base`` (default ROS_DOMAIN_ID + 1, so never this process's own domain) and stay
+    in 0..101, the domains Fast DDS gives ports to on every host (ROS 2 docs, "The ROS_DOMAIN_ID").
+    """
+    if shards < 1 or jobs < 1:
+        raise ValueError('--shards and --jobs must be >= 1')
+    own = int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)
+    base = own + 1 if base is None else int(base)
+    domains = list(range(base, base + min(jobs, shards)))
+    if base < 0 or domains[-1] > MAX_DOMAIN:
+        raise ValueError(f'--jobs {jobs} from domain {base} needs domains {domains[0]}..'
+                         f'{domains[-1]}: ROS domains go up to {MAX_DOMAIN} (choose '
+                         '--domain-base)')
+    if own in domains:
+        raise ValueError(f'domain {own} is this shell\'s own ROS_DOMAIN_ID: choose another '
+                         '--domain-base')
+    return domains
+
+
+def shard_command(argv, k, n, output, resume):
+    """The vial_campaign command line of shard ``k`` of ``n`` (from this run's options)."""
+    keep, skip = [], False
+    for i, arg in enumerate(argv):
+        if skip:
+            skip = False
+            continue
+        name = arg.split('=', 1)[0]
+        if name in ('--shards', '--jobs', '--domain-base', '--output'):
+            skip = '=' not in arg
+            continue
+        if name in ('--resume', '--no-progress'):
+            continue
+        keep.append(arg)
+    command = [sys.executable, '-m', 'vial_insertion.campaign', *keep, '--shard', f'{k}/{n}',
+               '--output', str(output), '--no-progress']
+    return command + (['--resume'] if resume else [])
+
+
+def run_shards(argv, args, domains, out=print):
+    """``--shards N --jobs J``: N shard campaigns, J at once, then one table of them all."""
+    root = pathlib.Path(args.output)
+    n = args.shards
+    outputs = [root / f'shard_{k}_of_{n}' for k in range(1, n + 1)]
+    if not args.resume and root.exists() and any(root.iterdir()):
+        print(f'vial_campaign: {root} is not empty: choose a new --output, or add --resume',
+              file=sys.stderr)
+        return 2
+    (root / 'logs').mkdir(parents=True, exist_ok=True)
+    waiting = list(range(1, n + 1))
+    running = {}                                  # domain -> (k, process, log)
+    codes = {}
+    env = dict(os.environ)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    out(f'campaign {root}: {n} shards, {len(domains)} at once on ROS domains '
+        f'{domains[0]}..{domains[-1]}')
+    try:
+        while waiting or running:
+            for domain in [d for d in domains if d not in running]:
+                if not waiting:
+                    break
+                k = waiting.pop(0)
+                resume = args.resume and is_campaign(outputs[k - 1])
+                log = open(root / 'logs' / f'shard_{k}_of_{n}.log', 'a')
+                proc = subprocess.Popen(
+                    shard_command(argv, k, n, outputs[k - 1], resume), stdout=log,
+                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                    env=dict(env, ROS_DOMAIN_ID=str(domain)), start_new_session=True,
+                    preexec_fn=parent_death_signal(signal.SIGINT))
+                running[domain] = (k, proc, log)
+                out(f'shard {k}/{n} started on ROS domain {domain} (log {log.name})')
+            time.sleep(0.5)
+            for domain, (k, proc, log) in list(running.items()):
+                if proc.poll() is not None:
+                    log.close()
+                    codes[k] = proc.returncode
+                    del running[domain]
+                    out(f'shard {k}/{n} ended with exit status {proc.returncode}')
+    except KeyboardInterrupt:
+        for k, proc, log in running.values():
+            proc.send_signal(signal.SIGINT)
+        for k, proc, log in running.values():
+            proc.wait()
+            log.close()
+        print(f'vial_campaign: interrupted; continue with --resume --output {root}',
+              file=sys.stderr)
+        return 130
+    failed = sorted(k for k, code in codes.items() if code != 0)
+    if failed:
+        print(f'vial_campaign: shard(s) {", ".join(map(str, failed))} failed: see '
+              f'{root / "logs"}; fix and continue with --resume --output {root}',
+              file=sys.stderr)
+    done = [o for o in outputs if is_campaign(o)]
+    code = report(done, args.runs_of, paper=args.paper, out=out,
+                  evaluation=root / 'evaluation') if done else 2
+    return 1 if failed else code
 
 
 if __name__ == '__main__':

@@ -86,10 +86,16 @@ def modality_order(results):
 
 
 def split_runs(trials, runs_of=None):
-    """Split one modality's trials (in order) into runs: per bag, or consecutive runs of N."""
+    """Split one modality's trials into runs: per bag (in order), or runs of N scenes.
+
+    Runs of N are of consecutive scenes (seeds), whichever bag holds each trial: the shards of
+    a campaign (``vial_campaign --shard``), read together, give the runs of the whole campaign
+    (a stable sort: a single campaign's order is already by seed).
+    """
     if runs_of is not None:
         if runs_of < 1:
             raise ValueError('runs_of must be at least 1')
+        trials = sorted(trials, key=lambda t: t.get('seed', 0))
         return [trials[i:i + runs_of] for i in range(0, len(trials), runs_of)]
     runs = {}
     for trial in trials:
@@ -370,7 +376,9 @@ def parse_args(argv=None):
         description='Table I and Figures 4/5 of the paper from recorded campaign bags.')
     parser.add_argument('bags', nargs='+', metavar='BAG',
                         help='rosbag2 bag directory (or its .mcap file); one run per bag; '
-                             'BAG@A,B takes only those modalities from it')
+                             'BAG@A,B takes only those modalities from it. A vial_campaign '
+                             'directory stands for its bags and the trials its results.jsonl '
+                             'lists (the shards of a campaign: give them all)')
     parser.add_argument('--runs-of', type=_positive_int, metavar='N',
                         help='split each modality\'s trials into consecutive runs of N trials '
                              '(a last partial run is kept) instead of one run per bag')
@@ -480,6 +488,40 @@ def evaluate(bags, runs_of=None, output_dir='evaluation', paper=False, out=None,
     return rows
 
 
+def expand_campaigns(split):
+    """Campaign directories among (path, modalities) arguments replaced by their bags.
+
+    Returns (the arguments, a ``keep`` predicate when a campaign was given, else None). A
+    campaign's bags may hold a trial its results.jsonl does not list (run again after a kill):
+    it is left out, as ``vial_campaign`` leaves it out. Bags given beside campaigns are taken
+    whole.
+    """
+    if not any(_is_campaign(path) for path, _ in split):
+        return split, None
+    from vial_insertion import campaign as campaigns   # it imports rclpy: only when needed
+    out, listed, owned = [], set(), set()
+    for path, only in split:
+        if not _is_campaign(path):
+            out.append((path, only))
+            continue
+        bags, names = campaigns.campaign_trials(path)
+        if not bags:
+            raise bagio.BagError(f'{path}: a campaign directory with no bag yet')
+        out += [(str(b), only) for b in bags]
+        owned |= {str(pathlib.Path(b).resolve()) for b in bags}
+        listed |= names
+
+    def keep(result):
+        bag = str(pathlib.Path(result['bag']).resolve())
+        return bag not in owned or (bag, result['modality'], result['seed']) in listed
+    return out, keep
+
+
+def _is_campaign(path):
+    """A vial_campaign directory: campaign.json in it (campaign.CAMPAIGN_FILE)."""
+    return (pathlib.Path(path) / 'campaign.json').is_file()
+
+
 def main(argv=None):
     """Run vial_evaluate; return the exit status (2 for unusable input, with a message)."""
     try:
@@ -492,17 +534,19 @@ def main(argv=None):
         print(f'vial_evaluate: {err}', file=sys.stderr)
         return 2
     try:
+        split, keep = expand_campaigns(split)
         paths = [path for path, _ in split]
         paths = recover_unclosed(paths) if args.recover else paths
         bags = [(path, only) if only else path for path, (_, only) in zip(paths, split)]
-        keep = None
         if args.modalities is not None:
             wanted = set(args.modalities)
             if not args.modalities or '' in wanted:
                 print(f'vial_evaluate: --modalities {",".join(args.modalities)!r}: a '
                       'comma-separated list of modality names, none empty', file=sys.stderr)
                 return 2
-            keep = (lambda r: r['modality'] in wanted)
+            listed_keep = keep
+            keep = (lambda r: r['modality'] in wanted and (listed_keep is None or
+                                                           listed_keep(r)))
         rows = evaluate(bags, args.runs_of, args.output_dir, args.paper, keep=keep)
     except bagio.BagError as err:
         print(f'vial_evaluate: {err}', file=sys.stderr)
@@ -510,7 +554,7 @@ def main(argv=None):
     except OSError as err:
         print(f'vial_evaluate: cannot write the outputs: {err}', file=sys.stderr)
         return 2
-    if keep is not None:
+    if args.modalities is not None:
         missing = sorted(wanted - {row['modality'] for row in rows})
         if missing:
             # A misspelt name would otherwise just shorten the table.
