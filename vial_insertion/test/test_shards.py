@@ -40,6 +40,9 @@ def test_shards_run_at_once_never_share_a_domain_nor_take_the_shells(monkeypatch
     assert campaign.shard_domains(8, 3) == [8, 9, 10]          # one per job, not per shard
     assert campaign.shard_domains(2, 4) == [8, 9]               # never more than shards
     assert campaign.shard_domains(5, 2, base=40) == [40, 41]
+    monkeypatch.setenv('ROS_DOMAIN_ID', '100')
+    assert campaign.shard_domains(4, 3) == [101, 1, 2]          # round, past 0
+    monkeypatch.setenv('ROS_DOMAIN_ID', '7')
     with pytest.raises(ValueError, match="ROS_DOMAIN_ID"):
         campaign.shard_domains(4, 2, base=6)                    # 6, 7: 7 is the shell's
     with pytest.raises(ValueError, match='up to 101'):
@@ -131,3 +134,70 @@ def test_shard_options_that_do_not_go_together_are_refused(tmp_path, capsys):
         assert campaign.main(['--output', out, *argv]) == 2, argv
         assert message in capsys.readouterr().err, argv
     assert not (tmp_path / 'c').exists()
+
+
+FAKE_SHARD = '''
+import json, os, pathlib, sys, time
+from vial_insertion import bagio
+k, n, output, log = int(sys.argv[1]), int(sys.argv[2]), pathlib.Path(sys.argv[3]), sys.argv[4]
+with open(log, 'a') as f:                        # which domain, from when to when
+    f.write(json.dumps(dict(k=k, domain=os.environ['ROS_DOMAIN_ID'], start=time.time(),
+                            range=os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE'))) + '\\n')
+time.sleep(0.6)
+output.mkdir(parents=True)
+(output / 'campaign.json').write_text('{}')
+seeds = range(3000 + k - 1, 3006, n)
+trials = [dict(modality='force', success=s % 2 == 0, attempts=1, seed=s) for s in seeds]
+bagio.write_trial_results(output / 'bag', trials)
+(output / 'results.jsonl').write_text(''.join(json.dumps(dict(t, bag='bag')) + '\\n'
+                                              for t in trials))
+with open(log, 'a') as f:
+    f.write(json.dumps(dict(k=k, domain=os.environ['ROS_DOMAIN_ID'], end=time.time())) + '\\n')
+'''
+
+
+def test_shards_run_j_at_once_on_their_own_domains_and_are_evaluated_together(
+        tmp_path, monkeypatch, capsys):
+    import sys
+    log = tmp_path / 'runs.jsonl'
+    monkeypatch.setenv('ROS_DOMAIN_ID', '30')
+    monkeypatch.delenv('ROS_AUTOMATIC_DISCOVERY_RANGE', raising=False)
+    monkeypatch.setattr(campaign, 'shard_command', lambda argv, k, n, output, resume: [
+        sys.executable, '-c', FAKE_SHARD, str(k), str(n), str(output), str(log)])
+    out = tmp_path / 'campaign'
+    assert campaign.main(['--modalities', 'force', '--trials', '6', '--seed', '3000',
+                          '--shards', '3', '--jobs', '2', '--output', str(out),
+                          '--runs-of', '6']) == 0
+    events = [json.loads(line) for line in log.read_text().splitlines()]
+    starts = {e['k']: e for e in events if 'start' in e}
+    ends = {e['k']: e for e in events if 'end' in e}
+    assert sorted(starts) == [1, 2, 3] and sorted(ends) == [1, 2, 3]
+    assert {e['range'] for e in starts.values()} == {'LOCALHOST'}
+    # Two at once, on domains 31 and 32 (never the shell's 30); the third waits for a free one.
+    assert {starts[1]['domain'], starts[2]['domain']} == {'31', '32'}
+    assert starts[3]['start'] >= min(ends[1]['end'], ends[2]['end'])
+    for a in starts:
+        for b in starts:
+            overlap = starts[a]['start'] < ends[b]['end'] and starts[b]['start'] < ends[a]['end']
+            if a != b and overlap:
+                assert starts[a]['domain'] != starts[b]['domain'], (a, b)
+    # One table of the three shards: the six scenes, seeds 3000..3005, half of them inserted.
+    rows = list(csv.DictReader(io.StringIO((out / 'evaluation' / 'table.csv').read_text())))
+    assert [(r['modality'], r['trials'], r['successes']) for r in rows] == [('force', '6', '3')]
+    assert '6 trials from 3 bag(s)' in capsys.readouterr().out
+
+
+def test_a_failed_shard_fails_the_campaign_naming_it_and_the_rest_is_evaluated(
+        tmp_path, monkeypatch, capsys):
+    import sys
+    log = tmp_path / 'runs.jsonl'
+    monkeypatch.setattr(campaign, 'shard_command', lambda argv, k, n, output, resume: [
+        sys.executable, '-c', FAKE_SHARD if k != 2 else 'import sys; sys.exit(3)', str(k),
+        str(n), str(output), str(log)])
+    out = tmp_path / 'campaign'
+    assert campaign.main(['--modalities', 'force', '--trials', '6', '--shards', '3',
+                          '--output', str(out)]) == 1
+    captured = capsys.readouterr()
+    assert 'shard(s) 2 failed' in captured.err and '--resume' in captured.err
+    assert 'shard 2/3 ended with exit status 3' in captured.out
+    assert '4 trials from 2 bag(s)' in captured.out

@@ -428,7 +428,7 @@ def _parser():
                              'of its own (default 1)')
     parser.add_argument('--domain-base', type=int, metavar='D',
                         help='with --shards: the J running shards use ROS domains D..D+J-1 '
-                             '(default: ROS_DOMAIN_ID + 1)')
+                             "(default: those after ROS_DOMAIN_ID's, round within 1..101)")
     return parser
 
 
@@ -550,14 +550,23 @@ def shard_domains(shards, jobs, base=None):
     """The ROS domains of the ``jobs`` shards that run at once; ValueError when impossible.
 
     One a job slot, not one a shard: a shard that ends frees its domain for the next. They
-    start at ``base`` (default ROS_DOMAIN_ID + 1, so never this process's own domain) and stay
-    in 0..101, the domains Fast DDS gives ports to on every host (ROS 2 docs, "The ROS_DOMAIN_ID").
+    stay in 0..101, the domains Fast DDS gives ports to on every host (ROS 2 docs, "The
+    ROS_DOMAIN_ID"). ``base`` given: ``base``, ``base + 1``, ...; by default the ones after
+    this shell's ROS_DOMAIN_ID, wrapping round within 1..101 (0, everyone's default, and the
+    shell's own domain are never taken).
     """
     if shards < 1 or jobs < 1:
         raise ValueError('--shards and --jobs must be >= 1')
     own = int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)
-    base = own + 1 if base is None else int(base)
-    domains = list(range(base, base + min(jobs, shards)))
+    count = min(jobs, shards)
+    if base is None:
+        if count > MAX_DOMAIN - (1 if 1 <= own <= MAX_DOMAIN else 0):
+            raise ValueError(f'--jobs {jobs}: there are not that many ROS domains')
+        domains = [d for d in (1 + (own + i - 1) % MAX_DOMAIN for i in range(1, MAX_DOMAIN + 1))
+                   if d != own][:count]
+        return domains
+    base = int(base)
+    domains = list(range(base, base + count))
     if base < 0 or domains[-1] > MAX_DOMAIN:
         raise ValueError(f'--jobs {jobs} from domain {base} needs domains {domains[0]}..'
                          f'{domains[-1]}: ROS domains go up to {MAX_DOMAIN} (choose '
