@@ -184,3 +184,20 @@ def ros_client(request):
     client = RosClient('test_client_' + name)
     yield client
     client.close()
+
+
+@pytest.fixture
+def busy_core():
+    """A load generator for the test's length: one process spinning on a core, at the
+    graph's own priority (as a second campaign or a compile beside it would), killed after.
+
+    Outcomes must not depend on load (lockstep holds simulated time for the monitors; a
+    trial's scene is pinned by /sim/scene): a test with this fixture proves it where it matters.
+    """
+    import subprocess
+    import sys
+    spinner = subprocess.Popen([sys.executable, '-c', 'while True: pass'],
+                               start_new_session=True)
+    yield spinner
+    spinner.kill()
+    spinner.wait(10)

@@ -91,7 +91,10 @@ def test_a_two_trial_campaign_records_every_topic_into_one_bag(tmp_path):
     assert f'bags: {bag}' in tool.output
 
 
-def test_campaign_killed_interrupted_and_resumed_records_every_trial_once(tmp_path):
+def test_campaign_killed_interrupted_and_resumed_records_every_trial_once(tmp_path, busy_core):
+    # With the other core kept busy (busy_core): under load a resumed trial's result once
+    # carried the previous scene's seed (the truth it was labelled from came before the
+    # reset); the trial's scene is now pinned through /sim/scene.
     out = tmp_path / 'campaign'
     # 1. Killed (SIGKILL) in the middle of the second trial: the nodes and the recorder get
     # their parent-death SIGINT, shut down, and the bag is closed and readable.
