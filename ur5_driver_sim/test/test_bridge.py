@@ -371,6 +371,7 @@ def test_guarded_move_without_monitor_is_refused(cell):
     ({'real_time_factor': -1.0}, 'real_time_factor must be >= 0'),
     ({'max_tool_speed': 3.0}, 'max_tool_speed must be > 0 and <= 1'),
     ({'contact_log': '/nonexistent/contacts.jsonl'}, 'contact_log: cannot write'),
+    ({'clock_rate': -5.0}, 'clock_rate must be > 0'),
 ])
 def test_bad_scenario_is_refused_at_start(nodes, params, key):
     proc = nodes.start('ur5_driver_sim', 'ur5_bridge', params=params)
@@ -381,6 +382,36 @@ def test_bad_scenario_is_refused_at_start(nodes, params, key):
     output = nodes.output(proc)
     assert proc.returncode != 0
     assert key in output, output
+
+
+def test_clock_rate_sets_how_often_clock_is_published(cell):
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    from rosgraph_msgs.msg import Clock
+    stamps = []
+    cell.node.create_subscription(Clock, '/clock', lambda m: stamps.append(seconds_of(m.clock)),
+                                  200)
+    client = cell.node.create_client(SetParameters, '/ur5_bridge/set_parameters')
+
+    def set_rate(hz):
+        value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=hz)
+        request = SetParameters.Request(parameters=[Parameter(name='clock_rate', value=value)])
+        response = cell._wait(client.call_async(request), 10, 'set_parameters')
+        return response.results[0]
+
+    try:
+        for hz in (125.0, 25.0):
+            assert set_rate(hz).successful
+            time.sleep(0.5)
+            stamps.clear()
+            time.sleep(2.0)
+            gaps = np.diff(sorted(set(stamps)))
+            # Every 8 ms control tick at 125 Hz; every fifth at 25 Hz (simulated time).
+            assert len(gaps) > 20 and np.median(gaps) == pytest.approx(1.0 / hz, abs=1e-6), hz
+        refused = set_rate(0.0)
+        assert not refused.successful and 'clock_rate must be > 0' in refused.reason
+    finally:
+        set_rate(125.0)
 
 
 def test_ctrl_c_exits_cleanly(nodes):

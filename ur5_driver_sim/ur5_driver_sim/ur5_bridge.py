@@ -119,6 +119,8 @@ class Ur5Bridge(Node):
         declare('seed', 0, 'seed of the scene at start (later scenes come from /sim/reset)')
         declare('real_time_factor', 1.0, 'simulated s per wall s; 0 = as fast as possible')
         declare('publish_clock', True, 'publish /clock (every node runs with use_sim_time)')
+        declare('clock_rate', 125.0, '/clock rate [Hz of simulated time]; 125 = every control '
+                'tick (each message costs every use_sim_time node about 0.5 ms of CPU)')
         declare('camera_rate', 5.0, 'wrist camera frame rate [Hz of simulated time]; 0 = off')
         declare('truth_rate', 25.0, '/sim/truth rate [Hz of simulated time]')
         declare('digit_rate', 60.0, 'DIGIT frame rate [Hz of simulated time] of each sensor, '
@@ -146,6 +148,7 @@ class Ur5Bridge(Node):
     _PARAMETER_RANGES = (
         ('real_time_factor', 0.0, True, None),
         ('camera_rate', 0.0, True, None),
+        ('clock_rate', 0.0, False, None),
         ('truth_rate', 0.0, False, None),
         ('digit_rate', 0.0, True, None),
         ('lockstep_timeout', 0.0, False, None),
@@ -231,6 +234,8 @@ class Ur5Bridge(Node):
             raise RuntimeError(f'digit_rate must be >= 0 Hz, got {self._digit_rate}')
         self._next_digit = 0.0
         self._next_truth = 0.0
+        self._clock_rate = float(self.get_parameter('clock_rate').value)
+        self._next_clock = 0.0
         self._move_slot = CommandSlot()
         self._gripper_slot = CommandSlot()
 
@@ -268,6 +273,8 @@ class Ur5Bridge(Node):
         for p in params:
             if p.name == 'real_time_factor':
                 self._pacer.set_factor(p.value)
+            elif p.name == 'clock_rate':
+                self._clock_rate = float(p.value)
             elif p.name == 'camera_rate':
                 self._camera_rate = float(p.value)
             elif p.name == 'digit_rate':
@@ -352,10 +359,23 @@ class Ur5Bridge(Node):
                                    f"monitor '{monitor}' went silent while armed")
             self._heartbeat_seen.wait(0.01)
 
+    def _clock_due(self, t):
+        """Whether this tick publishes /clock: every tick at clock_rate >= the control rate,
+        else the first tick at or after each due time (like the DIGIT frames)."""
+        if self._clock_rate * self.cell.control_dt >= 1.0 - 1e-9:
+            return True
+        if t + 1e-9 < self._next_clock:
+            return False
+        period = 1.0 / self._clock_rate
+        self._next_clock += period
+        if self._next_clock <= t + 1e-9:
+            self._next_clock = t + period       # start, reset or a rate change: no burst
+        return True
+
     def _publish_state(self):
         t = self.now()
         stamp = stamp_of(t)
-        if self.get_parameter('publish_clock').value:
+        if self.get_parameter('publish_clock').value and self._clock_due(t):
             self._pub_clock.publish(Clock(clock=stamp))
 
         q = self.cell.joint_positions()
@@ -562,6 +582,7 @@ class Ur5Bridge(Node):
             self._next_camera = self.now()
             self._next_digit = self.now()
             self._next_truth = self.now()
+            self._next_clock = self.now()
         response.truth = self._truth_msg(truth, stamp)
         response.success = True
         response.message = f'scene reset with seed {request.seed}'
