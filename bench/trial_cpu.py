@@ -88,9 +88,11 @@ def main():
                        if cpu0[name] is not None and cpu1[name] is not None}
                 r = result.result
                 rows.append(dict(seed=seed, sim=sim, wall=wall, cpu=cpu, success=r.success,
-                                 attempts=r.attempts, failure=r.failure_reason))
+                                 attempts=r.attempts, failure=r.failure_reason,
+                                 runtime=r.runtime, peak=r.peak_contact_force))
                 print(f'seed {seed}: {"inserted" if r.success else r.failure_reason}, '
-                      f'{r.attempts} descents; {sim:.1f} s simulated in {wall:.1f} s wall '
+                      f'{r.attempts} descents, runtime {r.runtime:.3f} s, peak '
+                      f'{r.peak_contact_force:.1f} N; {sim:.1f} s simulated in {wall:.1f} s wall '
                       f'({sim / wall:.2f}x); CPU ' + ', '.join(
                           f'{n} {c:.1f} s' for n, c in sorted(cpu.items(),
                                                               key=lambda kv: -kv[1])),
