@@ -168,6 +168,40 @@ def test_a_refused_zero_is_an_error_with_the_vial_kept():
     assert outcome.attempts == 0 and cell.grasped
 
 
+def test_a_fifo_with_a_gap_is_zeroed_again_after_more_rest_then_given_up():
+    from vial_insertion.force_logic import WAIT_AT_REST
+    from vial_insertion.modalities import force
+    # Samples lost while disarmed on a loaded host: the first arming is refused with the
+    # monitor's advice to wait at rest; the next, on a fresh FIFO, succeeds.
+    cell = FakeCell()
+    answers = [workflow.ServiceOutcome(False, f'FIFO has a 0.184 s gap between samples '
+                                              f'(silence timeout 0.100 s): {WAIT_AT_REST}')]
+    real_arm = cell.arm_force
+
+    def arm_force():
+        if not answers:
+            return real_arm()
+        cell.calls.append(('arm_force', cell.t))
+        return answers.pop(0)
+    cell.arm_force = arm_force
+    outcome = run(cell, 'force')
+    assert outcome.success, outcome.message
+    names = _names(cell)
+    first = names.index('arm_force')
+    assert names[first - 2:first + 3] == ['disarm_force', 'wait', 'arm_force', 'disarm_force',
+                                          'wait']
+    # Always refused so: given up after ARM_RETRIES more tries, an error, the vial kept.
+    cell = FakeCell()
+
+    def refuse():
+        cell.calls.append(('arm_force', cell.t))
+        return workflow.ServiceOutcome(False, f'FIFO has a gap: {WAIT_AT_REST}')
+    cell.arm_force = refuse
+    outcome = run(cell, 'force')
+    assert outcome.failure_reason == 'error' and 'gap' in outcome.message
+    assert _names(cell).count('arm_force') == 1 + force.ARM_RETRIES and cell.grasped
+
+
 def test_a_stop_without_an_event_is_assessed_like_a_contact():
     cell = FakeCell(detection_error=(0.003, 0.0))
     cell.force_event = lambda: None

@@ -49,6 +49,11 @@ _TIME_TOL = 1e-9
 _RESUM_EVERY = 1024
 
 
+# The end of a refusal that more time at rest cures (the FIFO not yet full, or holding a gap
+# of samples lost while disarmed): a caller may wait at rest and ask again.
+WAIT_AT_REST = 'keep the arm at rest and wait'
+
+
 class RefusedError(RuntimeError):
     """``zero()`` or ``arm()`` refused; ``reason`` says why, for the log and the caller."""
 
@@ -220,12 +225,12 @@ class ForceMonitorLogic:
         if not self.fifo_full:
             raise RefusedError(
                 f'FIFO spans {self.fifo_span:.3f} s of the {self.buffer_seconds:.3f} s '
-                'needed to zero: keep the arm at rest and wait')
+                f'needed to zero: {WAIT_AT_REST}')
         gap = self._largest_gap()
         if gap > self.silence_timeout:
             raise RefusedError(
                 f'FIFO has a {gap:.3f} s gap between samples (silence timeout '
-                f'{self.silence_timeout:.3f} s): keep the arm at rest and wait')
+                f'{self.silence_timeout:.3f} s): {WAIT_AT_REST}')
         self._resum()
         mean = self.fifo_mean()
         n = len(self._fifo)

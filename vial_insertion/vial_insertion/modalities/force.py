@@ -10,19 +10,36 @@ jerk forces lowering extraneous noise in the force sensor"); the rest is ``guard
 """
 
 from vial_insertion import workflow
+from vial_insertion.force_logic import WAIT_AT_REST
 from vial_insertion.modalities.base import register
 from vial_insertion.modalities.guarded import GuardedModality
 
 
+# Times arming is asked again after a refusal that more rest cures (WAIT_AT_REST): samples
+# lost while the monitor was disarmed on a loaded host (seen: "FIFO has a 0.184 s gap between
+# samples" at real-time factor 0 beside nothing but the graph) leave a gap that one more
+# settle time at rest takes out of the one-second FIFO.
+ARM_RETRIES = 2
+
+
 def zero_and_arm_force(ctx):
-    """Restart the force monitor's FIFO, wait at rest, zero and arm it; abort if refused."""
+    """Restart the force monitor's FIFO, wait at rest, zero and arm it; abort if refused.
+
+    A refusal that says to wait at rest (the FIFO not full, or with a gap) is asked again
+    after a fresh FIFO and settle time, up to ARM_RETRIES times; any other refusal aborts.
+    """
     port = ctx.port
-    ctx.phase(workflow.PHASE_ZERO,
-              f'zeroing the force monitor on {ctx.config.force_settle_time:g} s at rest')
-    port.disarm_force()
-    port.wait(ctx.config.force_settle_time)
-    ctx.check()
-    answer = port.arm_force()
+    answer = None
+    for _ in range(1 + ARM_RETRIES):
+        ctx.phase(workflow.PHASE_ZERO,
+                  f'zeroing the force monitor on {ctx.config.force_settle_time:g} s at rest'
+                  + (f' (again: {answer.message})' if answer is not None else ''))
+        port.disarm_force()
+        port.wait(ctx.config.force_settle_time)
+        ctx.check()
+        answer = port.arm_force()
+        if answer.success or WAIT_AT_REST not in answer.message:
+            break
     if not answer.success:
         ctx.abort(workflow.FAILURE_ERROR, f'the force monitor refused to arm: {answer.message}')
     ctx.armed('force', port.disarm_force)
