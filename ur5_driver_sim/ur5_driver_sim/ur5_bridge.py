@@ -326,10 +326,17 @@ class Ur5Bridge(Node):
         self._contact_log.tick(now, wall, float(np.linalg.norm(self._true_force)),
                                self.cell.tcp_pose()[:3, 3], moving=self._arm.commanding)
         finished = self._contact_log.take()
-        if finished:
+        if not finished:
+            return
+        try:
             with open(self._contact_path, 'a') as f:
                 for record in finished:
                     f.write(json.dumps(record) + '\n')
+        except OSError as e:
+            # A diagnostic must not stop the simulation (its thread would die with it).
+            self.get_logger().error(f'contact_log: cannot write {self._contact_path!r} ({e}): '
+                                    'no more contact records')
+            self._contact_log = None
 
     def now(self):
         """Simulated time of the cell [s], monotonic across resets (what /clock says)."""
