@@ -52,14 +52,22 @@ def test_shards_run_at_once_never_share_a_domain_nor_take_the_shells(monkeypatch
 
 
 def test_a_shard_command_is_the_campaigns_with_its_slice_and_output(tmp_path):
-    argv = ['--modalities', 'visual,force', '--trials', '30', '--shards', '4', '--jobs=2',
-            '--output', str(tmp_path), '--resume', '--set', 'errors.repeatability=0.0']
-    command = campaign.shard_command(argv, 3, 4, tmp_path / 'shard_3_of_4', resume=False)
+    argv = ['--modalities', 'visual,force', '--trials', '30', '--shards', '4', '--job=2',
+            '--output', str(tmp_path), '--resume', '--set', 'errors.repeatability=0.0',
+            '--set', 'target_rack.rows=3', '--real-time-factor', '0', '--paper']
+    args = campaign._parser().parse_args(argv)         # '--job' is argparse's abbreviation
+    assert args.jobs == 2
+    command = campaign.shard_command(args, 3, 4, tmp_path / 'shard_3_of_4', resume=False)
     assert command[1:3] == ['-m', 'vial_insertion.campaign']
-    assert command[3:] == ['--modalities', 'visual,force', '--trials', '30', '--set',
-                           'errors.repeatability=0.0', '--shard', '3/4', '--output',
-                           str(tmp_path / 'shard_3_of_4'), '--no-progress']
-    again = campaign.shard_command(argv, 1, 4, tmp_path / 'shard_1_of_4', resume=True)
+    # The shard parses to the same campaign, less the sharding of the whole, plus its slice.
+    shard = campaign._parser().parse_args(command[3:])
+    for name in ('modalities', 'trials', 'seed', 'scenario', 'set', 'real_time_factor',
+                 'runs_of', 'paper', 'record_images'):
+        assert getattr(shard, name) == getattr(args, name), name
+    assert (shard.shard, shard.shards, shard.jobs, shard.resume, shard.no_progress) == \
+        ('3/4', None, 1, False, True)
+    assert shard.output == str(tmp_path / 'shard_3_of_4')
+    again = campaign.shard_command(args, 1, 4, tmp_path / 'shard_1_of_4', resume=True)
     assert again[-1] == '--resume'
 
 
@@ -162,7 +170,7 @@ def test_shards_run_j_at_once_on_their_own_domains_and_are_evaluated_together(
     log = tmp_path / 'runs.jsonl'
     monkeypatch.setenv('ROS_DOMAIN_ID', '30')
     monkeypatch.delenv('ROS_AUTOMATIC_DISCOVERY_RANGE', raising=False)
-    monkeypatch.setattr(campaign, 'shard_command', lambda argv, k, n, output, resume: [
+    monkeypatch.setattr(campaign, 'shard_command', lambda args, k, n, output, resume: [
         sys.executable, '-c', FAKE_SHARD, str(k), str(n), str(output), str(log)])
     out = tmp_path / 'campaign'
     assert campaign.main(['--modalities', 'force', '--trials', '6', '--seed', '3000',
@@ -191,7 +199,7 @@ def test_a_failed_shard_fails_the_campaign_naming_it_and_the_rest_is_evaluated(
         tmp_path, monkeypatch, capsys):
     import sys
     log = tmp_path / 'runs.jsonl'
-    monkeypatch.setattr(campaign, 'shard_command', lambda argv, k, n, output, resume: [
+    monkeypatch.setattr(campaign, 'shard_command', lambda args, k, n, output, resume: [
         sys.executable, '-c', FAKE_SHARD if k != 2 else 'import sys; sys.exit(3)', str(k),
         str(n), str(output), str(log)])
     out = tmp_path / 'campaign'

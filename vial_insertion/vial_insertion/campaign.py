@@ -481,7 +481,7 @@ def main(argv=None):
     signal.signal(signal.SIGTERM, on_signal)
     out = (lambda line: print(line, flush=True))
     if args.shards is not None:
-        return run_shards(argv if argv is not None else sys.argv[1:], args, domains, out)
+        return run_shards(args, domains, out)
     try:
         campaign = run(identity, args.output, args.resume, out, progress=not args.no_progress)
     except CampaignError as e:
@@ -517,25 +517,17 @@ def campaign_trials(output):
     return bags, listed
 
 
-def listed_trial(listed):
-    """The ``keep`` predicate of ``evaluate`` for the trials of ``campaign_trials``."""
-    return lambda r: (str(pathlib.Path(r['bag']).resolve()), r['modality'], r['seed']) in listed
-
-
 def report(outputs, runs_of, paper=False, out=print, evaluation=None):
     """Evaluate campaigns' bags together (one campaign, or the shards of one): print the
     table, write it and the figures into ``evaluation`` (default: the first campaign's
     evaluation/); return the exit code."""
     from vial_insertion import evaluate
     outputs = [outputs] if isinstance(outputs, (str, pathlib.Path)) else list(outputs)
-    bags, listed = [], set()
-    for output in outputs:
-        more, names = campaign_trials(output)
-        bags += [str(p) for p in more]
-        listed |= names
+    bags = [str(p) for output in outputs for p in bag_paths(output)]
     folder = pathlib.Path(evaluation or pathlib.Path(outputs[0]) / 'evaluation')
     try:
-        evaluate.evaluate(bags, runs_of, folder, paper, keep=listed_trial(listed))
+        bags, keep = evaluate.campaign_inputs(outputs)
+        evaluate.evaluate(bags, runs_of, folder, paper, keep=keep)
         code = 0
     except (evaluate.bagio.BagError, OSError) as err:
         print(f'vial_campaign: cannot evaluate the campaign: {err}', file=sys.stderr)
@@ -577,26 +569,25 @@ def shard_domains(shards, jobs, base=None):
     return domains
 
 
-def shard_command(argv, k, n, output, resume):
-    """The vial_campaign command line of shard ``k`` of ``n`` (from this run's options)."""
-    keep, skip = [], False
-    for i, arg in enumerate(argv):
-        if skip:
-            skip = False
-            continue
-        name = arg.split('=', 1)[0]
-        if name in ('--shards', '--jobs', '--domain-base', '--output'):
-            skip = '=' not in arg
-            continue
-        if name in ('--resume', '--no-progress'):
-            continue
-        keep.append(arg)
-    command = [sys.executable, '-m', 'vial_insertion.campaign', *keep, '--shard', f'{k}/{n}',
-               '--output', str(output), '--no-progress']
+def shard_command(args, k, n, output, resume):
+    """The vial_campaign command line of shard ``k`` of ``n``, from this run's parsed options.
+
+    Built from the options, not by filtering argv: an abbreviated option (argparse takes
+    ``--job 2``) would otherwise reach the shard, which refuses it.
+    """
+    command = [sys.executable, '-m', 'vial_insertion.campaign',
+               '--modalities', args.modalities, '--trials', str(args.trials),
+               '--seed', str(args.seed), '--scenario', args.scenario,
+               '--real-time-factor', repr(args.real_time_factor),
+               '--runs-of', str(args.runs_of)]
+    for assignment in args.set:
+        command += ['--set', assignment]
+    command += ['--record-images'] * bool(args.record_images) + ['--paper'] * bool(args.paper)
+    command += ['--shard', f'{k}/{n}', '--output', str(output), '--no-progress']
     return command + (['--resume'] if resume else [])
 
 
-def run_shards(argv, args, domains, out=print):
+def run_shards(args, domains, out=print):
     """``--shards N --jobs J``: N shard campaigns, J at once, then one table of them all."""
     root = pathlib.Path(args.output)
     n = args.shards
@@ -622,7 +613,7 @@ def run_shards(argv, args, domains, out=print):
                 resume = args.resume and is_campaign(outputs[k - 1])
                 log = open(root / 'logs' / f'shard_{k}_of_{n}.log', 'a')
                 proc = subprocess.Popen(
-                    shard_command(argv, k, n, outputs[k - 1], resume), stdout=log,
+                    shard_command(args, k, n, outputs[k - 1], resume), stdout=log,
                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                     env=dict(env, ROS_DOMAIN_ID=str(domain)), start_new_session=True,
                     preexec_fn=parent_death_signal(signal.SIGINT))

@@ -488,37 +488,49 @@ def evaluate(bags, runs_of=None, output_dir='evaluation', paper=False, out=None,
     return rows
 
 
-def expand_campaigns(split):
-    """Campaign directories among (path, modalities) arguments replaced by their bags.
-
-    Returns (the arguments, a ``keep`` predicate when a campaign was given, else None). A
-    campaign's bags may hold a trial its results.jsonl does not list (run again after a kill):
-    it is left out, as ``vial_campaign`` leaves it out. Bags given beside campaigns are taken
-    whole.
-    """
-    if not any(_is_campaign(path) for path, _ in split):
-        return split, None
+def campaign_inputs(outputs):
+    """(bags, keep) of campaign directories: their bags in order, and the ``keep`` predicate
+    that takes from those bags only the trials their results.jsonl lists (a bag can hold one
+    more: a trial killed between the recorder's write and the record's, run again on --resume
+    into the next bag). A trial of any other bag is kept."""
     from vial_insertion import campaign as campaigns   # it imports rclpy: only when needed
-    out, listed, owned = [], set(), set()
-    for path, only in split:
-        if not _is_campaign(path):
-            out.append((path, only))
-            continue
-        bags, names = campaigns.campaign_trials(path)
-        if not bags:
-            raise bagio.BagError(f'{path}: a campaign directory with no bag yet')
-        out += [(str(b), only) for b in bags]
-        owned |= {str(pathlib.Path(b).resolve()) for b in bags}
+    bags, listed, owned = [], set(), set()
+    for output in outputs:
+        more, names = campaigns.campaign_trials(output)
+        if not more:
+            raise bagio.BagError(f'{output}: a campaign directory with no bag yet')
+        bags += [str(b) for b in more]
+        owned |= {str(pathlib.Path(b).resolve()) for b in more}
         listed |= names
 
     def keep(result):
         bag = str(pathlib.Path(result['bag']).resolve())
         return bag not in owned or (bag, result['modality'], result['seed']) in listed
+    return bags, keep
+
+
+def expand_campaigns(split):
+    """Campaign directories among (path, modalities) arguments replaced by their bags.
+
+    Returns (the arguments, ``campaign_inputs``' keep predicate when a campaign was given,
+    else None). Bags given beside campaigns are taken whole.
+    """
+    campaigns = [path for path, _ in split if _is_campaign(path)]
+    if not campaigns:
+        return split, None
+    _, keep = campaign_inputs(campaigns)
+    out = []
+    for path, only in split:
+        if _is_campaign(path):
+            out += [(b, only) for b in campaign_inputs([path])[0]]
+        else:
+            out.append((path, only))
     return out, keep
 
 
 def _is_campaign(path):
-    """A vial_campaign directory: campaign.json in it (campaign.CAMPAIGN_FILE)."""
+    """A vial_campaign directory: campaign.json in it (``campaign.is_campaign``, which this
+    module does not import: vial_campaign imports rclpy, vial_evaluate need not)."""
     return (pathlib.Path(path) / 'campaign.json').is_file()
 
 
