@@ -354,6 +354,31 @@ def test_guarded_stop_reaction_does_not_depend_on_host_speed(cell, contact_log):
         assert 0.024 <= record['rest']['t'] - record['stop']['t'] < 0.1, record
 
 
+def test_the_contact_log_has_a_contacts_onset_stop_and_rest(cell, contact_log):
+    # A guarded descent onto whatever is below home (the bench or the rack), its monitor
+    # acknowledging every sample and never stopping: the contact is stopped by the bridge's
+    # own protective stop (150 N), from within the control tick.
+    logged = len(contact_log.read_text().splitlines())
+    home = cell.tcp_matrix()
+    monitor = SlowMonitor(z_stop=-math.inf, delay=0.0)
+    try:
+        monitor.arm(cell)
+        result = cell.move(_offset(home, dz=-0.02 - home[2, 3]), 0.05, 0.2, guarded=True,
+                           timeout=120)
+    finally:
+        monitor.close(cell)
+    assert 'protective stop' in result.message, result.message
+    records = [json.loads(line) for line in contact_log.read_text().splitlines()[logged:]]
+    assert len(records) == 1, records
+    record = records[0]
+    assert record['onset'] is not None and record['onset_force'] > 1.0
+    assert record['stop_by'].startswith('protective stop') and record['peak_force'] > 150.0
+    assert record['begin']['t'] < record['onset']['t'] <= record['stop']['t'] \
+        <= record['rest']['t']
+    # At 50 mm/s onto a rigid surface the force passes 150 N within a few control ticks.
+    assert record['stop']['t'] - record['onset']['t'] < 0.1, record
+
+
 def test_guarded_move_without_monitor_is_refused(cell):
     home = cell.tcp_matrix()
     handle = cell.send_move(_offset(home, dz=-0.05), 0.05, 0.2, guarded=True)
