@@ -5,15 +5,31 @@ file) logs ``cannot start: <reason>`` as fatal and exits with status 2: a clear 
 traceback. Ctrl-C (and an external ``rclpy.shutdown``) ends the spin quietly. The order of the
 shutdown matters: the node's own ``close`` first (threads of its own), then the executor (an
 executor still spinning in a thread makes Python abort at exit), then the node, then rclpy.
+
+``flag_signals=True`` is for a node whose ``close`` must run to its end (the recorder closes
+its bag there): rclpy's signal handler is not installed, so no SIGINT or SIGTERM ever raises
+KeyboardInterrupt in the middle of anything. The signal only sets a flag; the main thread,
+which spins with a short timeout, sees it and calls ``close`` itself. A second signal (a
+parent-death SIGINT after a Ctrl-C to the process group) sets the flag again and does nothing
+else.
 """
+
+import signal
+import threading
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.signals import SignalHandlerOptions
 
 from vial_common.executors import QueueAwareExecutor
 
 
-def run_node(make_node, name, start_errors, num_threads, close=None, args=None):
+# [s] How long the main thread waits for work before it looks at the signal flag again.
+FLAG_POLL = 0.1
+
+
+def run_node(make_node, name, start_errors, num_threads, close=None, args=None,
+             flag_signals=False):
     """Create the node with ``make_node()`` and spin it until Ctrl-C.
 
     Args:
@@ -23,12 +39,20 @@ def run_node(make_node, name, start_errors, num_threads, close=None, args=None):
         num_threads: worker threads of the QueueAwareExecutor.
         close: called with the node before the executor is shut down, or None.
         args: command-line arguments for ``rclpy.init`` (None: ``sys.argv``).
+        flag_signals: SIGINT and SIGTERM set a flag the spin loop checks instead of raising
+            KeyboardInterrupt (see the module doc).
 
     Raises:
         SystemExit: with status 2 when the node cannot start.
 
     """
-    rclpy.init(args=args)
+    stop = threading.Event()
+    if flag_signals:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, lambda *_: stop.set())
+    else:
+        rclpy.init(args=args)
     node = None
     executor = None
     try:
@@ -40,7 +64,11 @@ def run_node(make_node, name, start_errors, num_threads, close=None, args=None):
         executor = QueueAwareExecutor(num_threads=num_threads)
         executor.add_node(node)
         try:
-            executor.spin()
+            if flag_signals:
+                while not stop.is_set() and rclpy.ok():
+                    executor.spin_once(timeout_sec=FLAG_POLL)
+            else:
+                executor.spin()
         except Exception:
             if rclpy.ok():
                 raise

@@ -91,11 +91,11 @@ def test_a_two_trial_campaign_records_every_topic_into_one_bag(tmp_path):
     assert f'bags: {bag}' in tool.output
 
 
-def test_campaign_killed_interrupted_and_resumed_records_every_trial_once(tmp_path):
-    # Not yet under load (conftest's busy_core): with the other core kept busy it passed here
-    # once (91 s) and failed in a fresh clone of 55985bb: after the runner's SIGKILL the
-    # recorder died of its parent-death SIGINT without closing the bag (its log: "object type
-    # name: KeyboardInterrupt ... lost sys.stderr", no metadata.yaml). Issue 15, item 3.
+def test_campaign_killed_interrupted_and_resumed_records_every_trial_once(tmp_path, busy_core):
+    # Under load (conftest's busy_core): issue 15, item 3. Without the recorder's flag-only
+    # signals this failed in a fresh clone of 55985bb: after the runner's SIGKILL the recorder
+    # died of its parent-death SIGINT without closing the bag (its log: "object type name:
+    # KeyboardInterrupt ... lost sys.stderr", no metadata.yaml).
     out = tmp_path / 'campaign'
     # 1. Killed (SIGKILL) in the middle of the second trial: the nodes and the recorder get
     # their parent-death SIGINT, shut down, and the bag is closed and readable.

@@ -35,7 +35,6 @@ everything up to the last finished trial.
 """
 
 import os
-import signal
 import threading
 import time
 
@@ -175,11 +174,6 @@ class Recorder(Node):
 
     def close(self):
         """Close the bag (idempotent): its summary and metadata.yaml are written."""
-        if threading.current_thread() is threading.main_thread():
-            # A second Ctrl-C (rclpy's handler also raises KeyboardInterrupt after its
-            # shutdown; a parent-death SIGINT may follow one) must not tear the bag's close.
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
-            signal.signal(signal.SIGTERM, signal.SIG_IGN)
         with self._lock:
             if self._writer is None:
                 return
@@ -191,10 +185,11 @@ class Recorder(Node):
 
 def main(args=None):
     """Run the recorder until Ctrl-C or SIGTERM, then close the bag."""
-    # SIGTERM as Ctrl-C: a service manager's stop must close the bag too.
-    signal.signal(signal.SIGTERM, lambda *_: signal.raise_signal(signal.SIGINT))
+    # Signals only set a flag (run_node's flag_signals): a KeyboardInterrupt raised in the
+    # middle of a write or of the close, by a parent-death SIGINT after a Ctrl-C, left a bag
+    # with no summary and no metadata.yaml (seen in a fresh clone under load, 55985bb).
     run_node(Recorder, 'vial_recorder', (ValueError, bagio.BagError), num_threads=1,
-             close=lambda node: node.close(), args=args)
+             close=lambda node: node.close(), args=args, flag_signals=True)
 
 
 if __name__ == '__main__':
