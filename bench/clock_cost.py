@@ -27,6 +27,7 @@ import os, sys, threading, time
 import rclpy
 from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from rclpy.experimental import EventsExecutor
 from vial_common.executors import QueueAwareExecutor
 kind, seconds = sys.argv[1], float(sys.argv[2])
 rclpy.init()
@@ -34,7 +35,8 @@ node = rclpy.create_node('clock_cost', parameter_overrides=[
     Parameter('use_sim_time', Parameter.Type.BOOL, True)])
 executor = {'SingleThreadedExecutor': SingleThreadedExecutor,
             'QueueAwareExecutor(4)': lambda: QueueAwareExecutor(num_threads=4),
-            'MultiThreadedExecutor(4)': lambda: MultiThreadedExecutor(num_threads=4)}[kind]()
+            'MultiThreadedExecutor(4)': lambda: MultiThreadedExecutor(num_threads=4),
+            'EventsExecutor': EventsExecutor}[kind]()
 executor.add_node(node)
 threading.Thread(target=executor.spin, daemon=True).start()
 time.sleep(3.0)                                   # discovery, the first /clock
@@ -45,7 +47,8 @@ print(f'{kind}: CPU {c1 - c0:.2f} s in {w1 - w0:.1f} s wall ({100 * (c1 - c0) / 
       f'% of a core); the node clock advanced {(s1 - s0) / 1e9:.1f} s', flush=True)
 os._exit(0)
 '''
-KINDS = ('SingleThreadedExecutor', 'QueueAwareExecutor(4)', 'MultiThreadedExecutor(4)')
+KINDS = ('SingleThreadedExecutor', 'QueueAwareExecutor(4)', 'MultiThreadedExecutor(4)',
+         'EventsExecutor')
 
 
 def main():
@@ -53,6 +56,8 @@ def main():
     parser.add_argument('--seconds', type=float, default=20.0)
     parser.add_argument('--clock-rate', type=float, default=None,
                         help="the bridge's /clock rate [Hz] (default: its own, 125)")
+    parser.add_argument('--kinds', default=','.join(KINDS),
+                        help=f'executor kinds, comma-separated (default: all of {KINDS})')
     args = parser.parse_args()
     env = dict(os.environ, ROS_DOMAIN_ID=os.environ.get('ROS_DOMAIN_ID', '87'),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
@@ -64,7 +69,7 @@ def main():
                               stderr=subprocess.STDOUT, start_new_session=True)
     try:
         time.sleep(8.0)                           # the cell built and stepping
-        for kind in KINDS:
+        for kind in args.kinds.split(','):
             subprocess.run([sys.executable, '-c', SUBSCRIBER, kind, str(args.seconds)],
                            env=env, check=True, timeout=args.seconds + 60)
     finally:

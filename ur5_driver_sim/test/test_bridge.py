@@ -34,9 +34,11 @@ def contact_log(tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def bridge(module_nodes, contact_log):
-    """One bridge for the module, as fast as the host allows, camera slowed down."""
+    """One bridge for the module, as fast as the host allows, camera slowed down, with
+    use_sim_time as vial_system starts it."""
     proc = module_nodes.start('ur5_driver_sim', 'ur5_bridge',
                               params={'real_time_factor': 0.0, 'camera_rate': 2.0, 'seed': 3,
+                                      'use_sim_time': True,
                                       'contact_log': str(contact_log)})
     client = CellClient('bridge_test_client')
     try:
@@ -451,3 +453,36 @@ def test_ctrl_c_exits_cleanly(nodes):
     output = nodes.output(proc)
     assert code == 0, output
     assert 'Traceback' not in output, output
+
+
+def test_the_bridge_keeps_its_own_clock_without_subscribing_to_clock(cell):
+    # Under use_sim_time the bridge's node clock is the simulation's, set every tick: no
+    # /clock subscription of its own (125 messages a simulated second it would pay for).
+    subscribers = {info.node_name for info in
+                   cell.node.get_subscriptions_info_by_topic('/clock')}
+    assert 'ur5_bridge' not in subscribers, subscribers
+    # Its clock stamps an accepted goal (rclpy's action server): simulated time, not wall.
+    before = cell.sim_time()
+    handle = cell.send_move(cell.tcp_matrix(), SPEED, ACCEL)
+    assert handle is not None
+    cell.result_of(handle)
+    after = cell.sim_time()
+    accepted = handle.stamp.sec + handle.stamp.nanosec * 1e-9
+    assert before - 0.05 <= accepted <= after + 0.05, (before, accepted, after)
+
+
+def test_the_camera_renders_for_subscribers_and_camera_info_always_comes(cell):
+    # The client subscribes to the image: every camera_info then has its frame, same stamp.
+    from sensor_msgs.msg import CameraInfo
+    infos = []
+    cell.node.create_subscription(CameraInfo, '/camera/color/camera_info',
+                                  lambda m: infos.append(seconds_of(m.header.stamp)), 50)
+    first = cell.sim_time()
+    deadline = time.monotonic() + 30.0
+    while len([t for t in infos if t > first]) < 3:
+        assert time.monotonic() < deadline, 'no camera_info'
+        time.sleep(0.05)
+    stamp = max(infos)
+    frame = cell.latest('image', newer_than=stamp - 1e-6, timeout=10.0)
+    assert seconds_of(frame.header.stamp) >= stamp - 1e-6
+    assert frame.width == 640 and frame.height == 480

@@ -27,6 +27,7 @@ from geometry_msgs.msg import Point, PoseStamped, Vector3, WrenchStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 from vial_msgs.action import MoveLinear
 from vial_msgs.msg import MonitorHeartbeat, SceneTruth
@@ -63,6 +64,7 @@ class Ur5Bridge(Node):
 
     def __init__(self):
         super().__init__('ur5_bridge', automatically_declare_parameters_from_overrides=False)
+        self._own_clock()
         self._declare_parameters()
         self._check_parameters()
 
@@ -109,6 +111,20 @@ class Ur5Bridge(Node):
             + f'control period {1000 * self.cell.control_dt:g} ms')
 
     # Set-up ----------------------------------------------------------------------------
+
+    def _own_clock(self):
+        """Under ``use_sim_time`` the node clock follows the simulation it steps, set by the
+        simulation thread every tick (``_set_node_clock``), instead of through a /clock
+        subscription to itself: 125 messages a simulated second, each about 0.5 ms of this
+        process's Python and GIL. ``use_sim_time`` keeps its meaning (false: system time).
+        This replaces the TimeSource's subscription behaviour (rclpy 7.1 internals:
+        ``Node._time_source``, its ``_clock_sub`` and ``_subscribe_to_clock_topic``)."""
+        source = self._time_source
+        if source._clock_sub is not None:
+            self.destroy_subscription(source._clock_sub)
+            source._clock_sub = None
+        source._subscribe_to_clock_topic = lambda: None
+        self._clock_source = source
 
     def _declare_parameters(self):
         def declare(name, default, description):
@@ -382,6 +398,8 @@ class Ur5Bridge(Node):
     def _publish_state(self):
         t = self.now()
         stamp = stamp_of(t)
+        if self._clock_source.ros_time_is_active:
+            self._clock_source.clock_callback(Clock(clock=stamp))
         if self.get_parameter('publish_clock').value and self._clock_due(t):
             self._pub_clock.publish(Clock(clock=stamp))
 
@@ -431,10 +449,14 @@ class Ur5Bridge(Node):
             self._pub_truth.publish(self._truth_msg(self.cell.truth(), stamp))
 
     def _publish_camera(self, stamp):
-        image = image_msg(self.cell.render_camera(), stamp, 'camera_color_optical_frame')
-        self._pub_image.publish(image)
-        self._pub_info.publish(camera_info_msg(self.cell.camera_intrinsics(), image.header,
-                                               image.width, image.height))
+        # Rendered only for a subscriber (a render is ~38 ms of CPU; the rack detector
+        # subscribes only while it waits for a frame), as simulators' lazy sensors do; the
+        # camera_info of every due frame is published either way (a small message).
+        k = self.cell.camera_intrinsics()
+        header = Header(stamp=stamp, frame_id='camera_color_optical_frame')
+        if self._pub_image.get_subscription_count() > 0:
+            self._pub_image.publish(image_msg(self.cell.render_camera(), stamp, header.frame_id))
+        self._pub_info.publish(camera_info_msg(k, header, k['width'], k['height']))
 
     def _publish_digits(self, stamp, t):
         for name, rgb in self.cell.render_digits().items():

@@ -217,3 +217,40 @@ def test_bad_goals_busy_and_cancel(rubber_system, ros_client):
     assert reply.result.modality == 'visual' and reply.result.seed == SEED + 1
     ended = _seconds(reply.result.header.stamp)
     check_against_truth(reply.result, cell.fresh_truth(ended + 0.5))
+
+
+def set_real_time_factor(ros_client, factor):
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    client = ros_client.node.create_client(SetParameters, '/ur5_bridge/set_parameters')
+    ros_client.wait_for_service(client)
+    value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(factor))
+    request = SetParameters.Request(parameters=[Parameter(name='real_time_factor',
+                                                          value=value)])
+    (answer,) = ros_client.call(client, request).results
+    assert answer.successful, answer.reason
+
+
+# Force scene 1000: on the rim at the first descent, a search step, placed at the second.
+# Both stops are the monitor's, in lockstep: what they meet must not depend on how fast the
+# host runs the simulation (issue 15: outcomes that do not depend on the real-time factor).
+FACTOR_SEED = 1000
+
+
+def test_a_force_trials_outcome_does_not_change_with_the_real_time_factor(rubber_system,
+                                                                          ros_client):
+    cell = Cell(ros_client)
+    outcomes = {}
+    try:
+        for factor in (0.0, 1.0):
+            set_real_time_factor(ros_client, factor)
+            cell.reset(FACTOR_SEED)
+            result = cell.result_of(cell.send('force', MAX_ATTEMPTS)).result.result
+            assert result.seed == FACTOR_SEED
+            check_against_truth(result, cell.fresh_truth(_seconds(result.header.stamp) + 0.5))
+            outcomes[factor] = (result.success, result.attempts, result.failure_reason,
+                                result.target_slot)
+    finally:
+        set_real_time_factor(ros_client, 1.0)
+    assert outcomes[0.0] == outcomes[1.0], outcomes
+    assert outcomes[0.0][1] == 2, outcomes      # the scene still makes one search step

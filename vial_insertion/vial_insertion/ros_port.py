@@ -33,6 +33,7 @@ import time
 
 import numpy as np
 from vial_common.action_client import SafeActionClient
+from vial_common.polled import PolledSubscription
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 
@@ -62,6 +63,7 @@ TACTILE_SERVICES = ('/digit_tracker/capture_reference', '/digit_tracker/set_neut
                     '/digit_tracker/arm')
 PLANNER_SERVICES = ('/search_planner/plan',)
 MOVE_ACTION = '/ur5/move_linear'
+POLL_PERIOD = 0.002         # [s wall] between looks at a polled subscription while waiting
 CONTACT_HISTORY = 64        # /tactile/contact messages kept (both sensors, about 0.5 s at 60 Hz)
 
 
@@ -202,17 +204,18 @@ class RosCellPort:
             if name.startswith('/sim/') and not use_truth:
                 continue            # the simulated cell's, absent on a real one
             self._clients[name] = node.create_client(srv, name, callback_group=group)
-        # Reliable, as the bridge publishes them; deep enough for a callback that lags.
-        reliable = QoSProfile(depth=50, reliability=QoSReliabilityPolicy.RELIABLE)
-        latched = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
-                             durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
-        node.create_subscription(PoseStamped, '/ur5/tcp_pose',
-                                 lambda m: self._store('tcp', m), reliable,
-                                 callback_group=group)
-        node.create_subscription(JointState, '/joint_states', self._on_joints, reliable,
-                                 callback_group=group)
-        node.create_subscription(SceneTruth, '/sim/truth', lambda m: self._store('truth', m),
-                                 latched, callback_group=group)
+        # The 125 Hz arm state is read when a step asks for it, not a callback a sample
+        # (vial_common.polled), not 250 callbacks a simulated second.
+        # /joint_states keeps ten: another publisher's samples (without finger_width) may
+        # come between the bridge's.
+        self._polled = {
+            'tcp': (PolledSubscription(node, PoseStamped, '/ur5/tcp_pose', depth=1), None),
+            'joints': (PolledSubscription(node, JointState, '/joint_states', depth=10),
+                       lambda m: 'finger_width' in m.name),
+            # The simulation's truth (25 Hz, latched) likewise.
+            'truth': (PolledSubscription(node, SceneTruth, '/sim/truth', depth=1,
+                                         durability=QoSDurabilityPolicy.TRANSIENT_LOCAL),
+                      None)}
         events = QoSProfile(depth=20, reliability=QoSReliabilityPolicy.RELIABLE)
         node.create_subscription(ContactEvent, '/force_monitor/contact',
                                  lambda m: self._on_event('force', m), events,
@@ -232,6 +235,8 @@ class RosCellPort:
         """Return the names among ``services`` (and the move action) not served now."""
         missing = [] if self._move.server_is_ready() else [MOVE_ACTION]
         missing += [name for name in services if not self._clients[name].service_is_ready()]
+        with self._cond:
+            self._poll('truth')
         if self._use_truth and 'truth' not in self._latest:
             missing.append('/sim/truth (no message yet)')
         return missing
@@ -254,6 +259,7 @@ class RosCellPort:
         msg = self._call('/sim/scene', GetScene.Request()).truth
         self._scene = (int(msg.seed), seconds_of(msg.header.stamp))
         with self._cond:
+            self._poll('truth')
             latest = self._latest.get('truth')
             if latest is None or seconds_of(latest.header.stamp) < self._scene[1]:
                 self._store('truth', msg)     # no need to wait for the topic's next one
@@ -275,9 +281,15 @@ class RosCellPort:
             self._latest[key] = msg
             self._cond.notify_all()
 
-    def _on_joints(self, msg):
-        if 'finger_width' in msg.name:
-            self._store('joints', msg)
+    def _poll(self, key):
+        """Store the newest usable sample a polled subscription received (if ``key`` is one)."""
+        if key not in self._polled:
+            return False
+        subscription, usable = self._polled[key]
+        taken = [m for m in subscription.take() if usable is None or usable(m)]
+        if taken:
+            self._store(key, taken[-1])
+        return True
 
     def _on_event(self, monitor, msg):
         with self._cond:
@@ -296,6 +308,7 @@ class RosCellPort:
         deadline = time.monotonic() + self._state_timeout
         with self._cond:
             while True:
+                polled = self._poll(key)
                 msg = self._latest.get(key)
                 if msg is not None and (
                         accept(msg, now) if accept is not None
@@ -306,7 +319,8 @@ class RosCellPort:
                     raise workflow.PortTimeout(
                         f'no {what} newer than t = {now:.3f} s within {self._state_timeout:g} '
                         's' + ('' if msg is not None else ' (none received at all)'))
-                self._cond.wait(min(left, 0.05))
+                # A polled sample wakes nothing: look again every 2 ms (a quarter tick).
+                self._cond.wait(min(left, POLL_PERIOD if polled else 0.05))
 
     # CellPort: time and state ----------------------------------------------------------
 

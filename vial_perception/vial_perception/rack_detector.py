@@ -22,6 +22,12 @@ Decisions documented here:
   answered (and published) with ``success: false``, the reason in ``message``, and a log line.
 - Subscriptions are reliable: the bridge's 0.9 MB frames are mostly lost to a best-effort
   reader on this middleware.
+- The image and the TCP poses are read when a request needs them (``vial_common.polled``),
+  not taken by a callback per message: between requests no 0.9 MB frame is deserialised and
+  no 125 Hz pose costs a callback. The subscriptions stay matched the whole time, so a
+  request waits for the camera's next frame only, as with a streaming camera: subscribing
+  per request would add the middleware's discovery (wall time) to every detection, and
+  simulated time runs on meanwhile (measured: +0.6 s of trial runtime a descent).
 """
 
 import collections
@@ -42,6 +48,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from vial_msgs.msg import RackDetection, SlotCandidate
 from vial_msgs.srv import DetectRack
 from vial_common.node_main import run_node
+from vial_common.polled import PolledSubscription
 
 from vial_perception import classifier
 from vial_perception import detector
@@ -97,7 +104,6 @@ PARAMETERS = {
 RELIABLE = QoSProfile(depth=2, reliability=QoSReliabilityPolicy.RELIABLE)
 # Deep: the bridge sends 125 poses a second, and a keep-last reader whose callbacks lag (a
 # loaded host: half a second was seen) would otherwise drop the very samples it needs.
-POSE_QOS = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE)
 POSE_HISTORY = 1000   # TCP samples kept: 8 s at the bridge's 125 Hz
 INFO_HISTORY = 10     # camera_info messages kept, to find the one of an image's stamp
 
@@ -153,14 +159,14 @@ class RackDetector(Node):
         self._poses = collections.deque(maxlen=POSE_HISTORY)   # (stamp ns, PoseStamped)
 
         sensing = MutuallyExclusiveCallbackGroup()
-        poses = MutuallyExclusiveCallbackGroup()
         serving = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(Image, '/camera/color/image_raw', self._on_image, RELIABLE,
-                                 callback_group=sensing)
+        self._image_sub = PolledSubscription(self, Image, '/camera/color/image_raw', depth=1)
         self.create_subscription(CameraInfo, '/camera/color/camera_info', self._on_info,
                                  RELIABLE, callback_group=sensing)
-        self.create_subscription(PoseStamped, '/ur5/tcp_pose', self._on_pose, POSE_QOS,
-                                 callback_group=poses)
+        # Read when an image needs its pose (vial_common.polled), not a callback per 125 Hz
+        # sample: the middleware keeps the newest POSE_HISTORY of them.
+        self._pose_sub = PolledSubscription(self, PoseStamped, '/ur5/tcp_pose',
+                                            depth=POSE_HISTORY)
         results = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE)
         self._pub_detection = self.create_publisher(RackDetection, '/rack_detector/detection',
                                                     results)
@@ -209,20 +215,15 @@ class RackDetector(Node):
 
     # Inputs ------------------------------------------------------------------------------
 
-    def _on_image(self, msg):
-        with self._cond:
-            self._image = msg
-            self._cond.notify_all()
-
     def _on_info(self, msg):
         with self._cond:
             self._infos.append(msg)
             self._cond.notify_all()
 
-    def _on_pose(self, msg):
-        with self._cond:
+    def _take_poses(self):
+        """Move the TCP samples received since the last call into the history (lock held)."""
+        for msg in self._pose_sub.take():
             self._poses.append((_ns(msg.header.stamp), msg))
-            self._cond.notify_all()
 
     def _info_for(self, stamp_ns):
         """Return the camera_info of the image's stamp, else the newest one, else None."""
@@ -234,6 +235,7 @@ class RackDetector(Node):
     def _companions_ready(self, stamp_ns):
         """Return True when the image's camera_info and a TCP pose at its stamp are in."""
         info = any(_ns(i.header.stamp) == stamp_ns for i in self._infos)
+        self._take_poses()
         return info and bool(self._poses) and \
             self._poses[-1][0] >= stamp_ns - self._pose_tolerance_ns
 
@@ -245,17 +247,18 @@ class RackDetector(Node):
         deadline = time.monotonic() + self._image_timeout
         with self._cond:
             while True:
+                self._take_image()
                 image = self._image
                 if image is not None and _ns(image.header.stamp) > after_ns:
                     stamp = _ns(image.header.stamp)
                     grace = time.monotonic() + self._companion_timeout
                     while not self._companions_ready(stamp) and time.monotonic() < grace:
-                        self._cond.wait(0.01)
+                        self._cond.wait(0.002)      # the poses wake nothing: look again
                     return image, self._info_for(stamp), None
                 left = deadline - time.monotonic()
                 if left <= 0.0:
                     break
-                self._cond.wait(min(left, 0.05))
+                self._cond.wait(min(left, 0.002))   # a polled frame wakes nothing
         if image is None:
             return None, None, (f'no image received on /camera/color/image_raw within '
                                 f'{self._image_timeout:g} s')
@@ -267,6 +270,7 @@ class RackDetector(Node):
     def _pose_at(self, stamp_ns):
         """Return the TCP pose sample nearest ``stamp_ns`` within tolerance, or a reason."""
         with self._cond:
+            self._take_poses()
             samples = list(self._poses)
         if not samples:
             return None, 'no /ur5/tcp_pose received: the camera pose is unknown'
@@ -298,6 +302,12 @@ class RackDetector(Node):
         return K, (int(info.width), int(info.height))
 
     # The service -------------------------------------------------------------------------
+
+    def _take_image(self):
+        """The newest frame received since the last look, into ``_image`` (lock held)."""
+        frames = self._image_sub.take()
+        if frames:
+            self._image = frames[-1]
 
     def _on_detect(self, request, response):
         after = self.get_clock().now().nanoseconds

@@ -1,0 +1,59 @@
+"""The mujoco bridge renders the wrist camera only for a subscriber (unit test, no graph)."""
+
+import types
+
+import numpy as np
+
+from builtin_interfaces.msg import Time
+from ur5_driver_sim.ur5_bridge import Ur5Bridge
+
+K = dict(width=640, height=480, fx=600.0, fy=600.0, cx=320.0, cy=240.0)
+
+
+class FakePublisher:
+    def __init__(self, subscribers=0):
+        self.subscribers = subscribers
+        self.sent = []
+
+    def get_subscription_count(self):
+        return self.subscribers
+
+    def publish(self, msg):
+        self.sent.append(msg)
+
+
+class FakeCell:
+    def __init__(self):
+        self.renders = 0
+
+    def camera_intrinsics(self):
+        return dict(K)
+
+    def render_camera(self):
+        self.renders += 1
+        return np.zeros((K['height'], K['width'], 3), np.uint8)
+
+
+def bridge_with(subscribers):
+    return types.SimpleNamespace(cell=FakeCell(), _pub_image=FakePublisher(subscribers),
+                                 _pub_info=FakePublisher())
+
+
+def test_no_subscriber_no_render_but_camera_info():
+    fake = bridge_with(0)
+    Ur5Bridge._publish_camera(fake, Time(sec=3, nanosec=200))
+    assert fake.cell.renders == 0 and fake._pub_image.sent == []
+    (info,) = fake._pub_info.sent
+    assert (info.width, info.height) == (640, 480)
+    assert info.header.stamp == Time(sec=3, nanosec=200)
+    assert info.header.frame_id == 'camera_color_optical_frame'
+
+
+def test_a_subscriber_gets_the_frame_and_its_camera_info_with_one_stamp():
+    fake = bridge_with(1)
+    Ur5Bridge._publish_camera(fake, Time(sec=4, nanosec=0))
+    assert fake.cell.renders == 1
+    (image,), (info,) = fake._pub_image.sent, fake._pub_info.sent
+    assert image.header.stamp == info.header.stamp == Time(sec=4, nanosec=0)
+    assert image.header.frame_id == info.header.frame_id
+    assert (image.width, image.height) == (info.width, info.height) == (640, 480)
