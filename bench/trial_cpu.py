@@ -14,6 +14,10 @@ and share of the wall time (on this 2-core host, 200 % is both cores).
         --real-time-factor 1
     . tools/env.sh && python bench/trial_cpu.py --modality force --seeds 1000-1002 \
         --clock-rate 25
+    . tools/env.sh && python bench/trial_cpu.py --modality visual --seeds 1000-1004 \
+        --set target_rack.rows=6 --set target_rack.columns=8
+
+``ROS_DOMAIN_ID`` (89 unless set) picks the graph's domain: two runs at once need two.
 """
 
 import argparse
@@ -63,12 +67,22 @@ def main():
     parser.add_argument('--real-time-factor', type=float, default=0.0)
     parser.add_argument('--clock-rate', type=float,
                         help="the bridge's /clock rate [Hz of simulated time] (default: its own)")
+    parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
+                        help='a scenario override, as vial_campaign --set (repeatable): '
+                             'target_rack.rows=6')
     parser.add_argument('--json', help='also write the per-trial figures to this file')
     args = parser.parse_args()
+    overrides = {}
+    for item in args.set:
+        key, sep, value = item.partition('=')
+        if not sep or not key:
+            parser.error(f'--set needs KEY=VALUE, got {item!r}')
+        overrides[key] = value
     logs = pathlib.Path(tempfile.mkdtemp(prefix='trial_cpu_'))
     params = {'ur5_bridge': {'clock_rate': args.clock_rate}} if args.clock_rate else None
     system = System(fingertips=FINGERTIPS[args.modality], seed=args.seeds[0],
-                    real_time_factor=args.real_time_factor, log_dir=logs, params=params)
+                    real_time_factor=args.real_time_factor, log_dir=logs, params=params,
+                    overrides=overrides)
     rows = []
     with system:
         client = TrialClient()

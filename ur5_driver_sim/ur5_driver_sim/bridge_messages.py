@@ -7,13 +7,14 @@ The mujoco and urscript backends publish the same topics with the same layouts a
 import math
 import threading
 
+import mujoco
 import numpy as np
 
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, Quaternion
 from sensor_msgs.msg import CameraInfo, Image
 from vial_msgs.srv import Gripper
-from vial_common.transforms import matrix_to_pose, pose_to_matrix
+from vial_common.transforms import pose_to_matrix
 
 GRIPPER_STROKE = (0.0, 0.085)      # [m] Robotiq 2F-85 datasheet
 GRIPPER_SPEED = (0.02, 0.15)       # [m/s] Robotiq 2F-85 datasheet
@@ -32,8 +33,20 @@ def seconds_of(stamp):
 
 
 def pose_msg(T):
-    """geometry_msgs/Pose of a 4x4 transform."""
-    p, q = matrix_to_pose(T)
+    """geometry_msgs/Pose of a 4x4 rigid transform from the simulation (quaternion w >= 0).
+
+    MuJoCo's own matrix-to-quaternion (C speed, ~1 us against ~64 us for the validating
+    ``transforms.matrix_to_pose``): the bridge converts the TCP pose 125 times a simulated
+    second, from matrices MuJoCo made. Raises ValueError on a non-finite transform.
+    """
+    T = np.asarray(T, dtype=float)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise ValueError(f'pose_msg needs a finite 4x4 transform, got {T.tolist()}')
+    p = T[:3, 3]
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(T[:3, :3]).reshape(9))
+    if q[0] < 0.0:
+        q = -q
     return Pose(position=Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
                 orientation=Quaternion(w=float(q[0]), x=float(q[1]), y=float(q[2]),
                                        z=float(q[3])))
