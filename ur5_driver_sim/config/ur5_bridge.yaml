@@ -8,7 +8,8 @@ ur5_bridge:
     publish_clock: true          # /clock; every node runs with use_sim_time in simulation
     clock_rate: 125.0            # /clock [Hz of simulated time]; 125 = every control tick
                                  # (each message costs each use_sim_time node ~0.5 ms of CPU)
-    camera_rate: 5.0             # wrist camera [Hz of simulated time]; 0 = off
+    camera_rate: 5.0             # wrist camera [Hz of simulated time]; 0 = off; the image is
+                                 # rendered only while subscribed (camera_info always)
     truth_rate: 25.0             # /sim/truth [Hz of simulated time]
     digit_rate: 60.0             # each DIGIT [Hz of simulated time] with DIGIT fingertips; 0 = off
     lockstep: true               # hold simulated time until armed monitors caught up

@@ -137,7 +137,8 @@ class Ur5Bridge(Node):
         declare('publish_clock', True, 'publish /clock (every node runs with use_sim_time)')
         declare('clock_rate', 125.0, '/clock rate [Hz of simulated time]; 125 = every control '
                 'tick (each message costs every use_sim_time node about 0.5 ms of CPU)')
-        declare('camera_rate', 5.0, 'wrist camera frame rate [Hz of simulated time]; 0 = off')
+        declare('camera_rate', 5.0, 'wrist camera frame rate [Hz of simulated time]; 0 = off; '
+                'the image is rendered only while subscribed, camera_info always')
         declare('truth_rate', 25.0, '/sim/truth rate [Hz of simulated time]')
         declare('digit_rate', 60.0, 'DIGIT frame rate [Hz of simulated time] of each sensor, '
                 'when the scenario fits DIGIT fingertips; 0 = off')
