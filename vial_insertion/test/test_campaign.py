@@ -62,7 +62,9 @@ def run_to_the_end(tool, timeout, first_line=None):
         tool.kill(pids)
 
 
-def test_a_two_trial_campaign_records_every_topic_into_one_bag(tmp_path):
+def test_a_two_trial_campaign_records_every_topic_into_one_bag(tmp_path, busy_core):
+    # Beside a busy core (conftest's busy_core), as a campaign run with --jobs or next to a
+    # build would be: what it records and judges must not depend on load (issue 15, item 3).
     out = tmp_path / 'campaign'
     tool = start(out)
     run_to_the_end(tool, 3 * TRIAL_WALL)
