@@ -38,7 +38,15 @@ executor = {'SingleThreadedExecutor': SingleThreadedExecutor,
             'MultiThreadedExecutor(4)': lambda: MultiThreadedExecutor(num_threads=4),
             'EventsExecutor': EventsExecutor}[kind]()
 executor.add_node(node)
-threading.Thread(target=executor.spin, daemon=True).start()
+if kind == 'EventsExecutor':
+    # rclpy 7.1.6's EventsExecutor.spin() busy-loops here and runs no callback (measured);
+    # spinning until a future that never completes works.
+    from rclpy.task import Future
+    never = Future()
+    spin = lambda: executor.spin_until_future_complete(never)  # noqa: E731
+else:
+    spin = executor.spin
+threading.Thread(target=spin, daemon=True).start()
 time.sleep(3.0)                                   # discovery, the first /clock
 c0, w0, s0 = time.process_time(), time.monotonic(), node.get_clock().now().nanoseconds
 time.sleep(seconds)
