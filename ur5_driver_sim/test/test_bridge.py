@@ -471,8 +471,9 @@ def test_the_bridge_keeps_its_own_clock_without_subscribing_to_clock(cell):
     assert before - 0.05 <= accepted <= after + 0.05, (before, accepted, after)
 
 
-def test_the_camera_renders_for_subscribers_and_camera_info_always_comes(cell):
+def test_with_an_image_subscriber_each_camera_info_has_its_frame(cell):
     # The client subscribes to the image: every camera_info then has its frame, same stamp.
+    # (No subscriber, no render, camera_info still: test_bridge_camera.py, without a graph.)
     from sensor_msgs.msg import CameraInfo
     infos = []
     cell.node.create_subscription(CameraInfo, '/camera/color/camera_info',

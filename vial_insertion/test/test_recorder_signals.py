@@ -4,6 +4,11 @@ A recorder started by ``vial_campaign`` gets a parent-death SIGINT when the runn
 Ctrl-C in a terminal reaches the whole process group: two signals a few milliseconds apart
 are the normal case. Each must leave a closed bag (``metadata.yaml``, an MCAP summary) that a
 reader with none of our types opens, and the recorder must exit 0.
+
+These pass with the recorder's old signal handling too: the race that lost a bag (a
+KeyboardInterrupt landing in the close) was seen only under load in the campaign test. The
+mechanism itself, a second signal during a slow close, is tested deterministically in
+``vial_common/test/test_node_main.py``, where rclpy's default handling fails it.
 """
 
 import os
