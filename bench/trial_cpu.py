@@ -31,7 +31,7 @@ os.environ.setdefault('ROS_DOMAIN_ID', '89')
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 from stop_latency import seed_list  # noqa: E402  (bench/ is on the path: run as a script)
-from vial_insertion.system import System  # noqa: E402
+from vial_insertion.system import parse_assignment, System  # noqa: E402
 from vial_insertion.trials import FINGERTIPS, TrialClient  # noqa: E402
 from vial_msgs.srv import GetScene  # noqa: E402
 
@@ -72,17 +72,17 @@ def main():
                              'target_rack.rows=6')
     parser.add_argument('--json', help='also write the per-trial figures to this file')
     args = parser.parse_args()
-    overrides = {}
-    for item in args.set:
-        key, sep, value = item.partition('=')
-        if not sep or not key:
-            parser.error(f'--set needs KEY=VALUE, got {item!r}')
-        overrides[key] = value
+    if args.modality not in FINGERTIPS:
+        parser.error(f'--modality must be one of {sorted(FINGERTIPS)}, got {args.modality!r}')
     logs = pathlib.Path(tempfile.mkdtemp(prefix='trial_cpu_'))
     params = {'ur5_bridge': {'clock_rate': args.clock_rate}} if args.clock_rate else None
-    system = System(fingertips=FINGERTIPS[args.modality], seed=args.seeds[0],
-                    real_time_factor=args.real_time_factor, log_dir=logs, params=params,
-                    overrides=overrides)
+    try:
+        overrides = dict(parse_assignment(text) for text in args.set)
+        system = System(fingertips=FINGERTIPS[args.modality], seed=args.seeds[0],
+                        real_time_factor=args.real_time_factor, log_dir=logs, params=params,
+                        overrides=overrides)
+    except ValueError as e:          # a bad --set, the fingertips set through --set, ...
+        parser.error(str(e))
     rows = []
     with system:
         client = TrialClient()

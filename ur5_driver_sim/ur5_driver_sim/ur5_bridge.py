@@ -120,6 +120,9 @@ class Ur5Bridge(Node):
         This replaces the TimeSource's subscription behaviour (rclpy 7.1 internals:
         ``Node._time_source``, its ``_clock_sub`` and ``_subscribe_to_clock_topic``)."""
         source = self._time_source
+        if not hasattr(source, '_clock_sub') or not hasattr(source, '_subscribe_to_clock_topic'):
+            raise RuntimeError('this rclpy has no TimeSource._clock_sub: the bridge sets its '
+                               'own clock through rclpy 7.1 (Jazzy) internals')
         if source._clock_sub is not None:
             self.destroy_subscription(source._clock_sub)
             source._clock_sub = None
@@ -450,9 +453,9 @@ class Ur5Bridge(Node):
             self._pub_truth.publish(self._truth_msg(self.cell.truth(), stamp))
 
     def _publish_camera(self, stamp):
-        # Rendered only for a subscriber (a render is ~38 ms of CPU; the rack detector
-        # subscribes only while it waits for a frame), as simulators' lazy sensors do; the
-        # camera_info of every due frame is published either way (a small message).
+        # Rendered only for a subscriber (a render is ~38 ms of CPU: a cell run without the
+        # rack detector renders nothing), as simulators' lazy sensors do; the camera_info of
+        # every due frame is published either way (a small message).
         k = self.cell.camera_intrinsics()
         header = Header(stamp=stamp, frame_id='camera_color_optical_frame')
         if self._pub_image.get_subscription_count() > 0:

@@ -73,6 +73,8 @@ def test_it_keeps_the_newest_depth_messages_in_order(graph):
     polled.destroy()
     polled.destroy()             # idempotent
     assert polled.take() == []
+    with pytest.raises(RuntimeError, match='destroyed'):
+        polled.get_publisher_count()
     deadline = time.monotonic() + 10.0
     while publisher.get_subscription_count() != 0:
         assert time.monotonic() < deadline, 'the destroyed subscription is still matched'
@@ -89,3 +91,10 @@ def test_a_latched_topic_is_read_by_a_late_polled_subscription(graph):
                                 durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
     assert [m.data for m in take_until(polled, 1)] == [7]
     polled.destroy()
+
+
+@pytest.mark.parametrize('depth', [0, -1, 2.5, True, None])
+def test_a_depth_that_keeps_nothing_is_refused(graph, depth):
+    _, sub_node = graph
+    with pytest.raises(ValueError, match='at least one sample'):
+        PolledSubscription(sub_node, UInt32, '/polled_test/bad', depth=depth)

@@ -1,11 +1,14 @@
 """A subscription read when the node needs it, not a callback per message.
 
-Why: in rclpy every message delivered to a callback costs the receiving process about 0.3-0.5
+Why: in rclpy every message delivered to a callback costs the receiving process about 0.5-0.8
 ms of Python (the executor rebuilds its wait set, takes the message, hands a task to a worker
-thread; measured in bench/clock_cost.py and with py-spy on a force trial, 2026-12-18). The
+thread: a 125 Hz /clock alone is 6.6-9.6 % of a core in ``bench/clock_cost.py``; py-spy on a
+force trial, ``bench/profile_summary.py``, 2026-12-18). The
 orchestrator needs the TCP pose and the joint state only when a step of the workflow asks "the
 sample no older than now", and the rack detector needs the TCP poses only when it detects,
-yet both paid for every 125 Hz sample: about 0.3 s of CPU per simulated second between them.
+yet both paid for every 125 Hz sample. With the polled reads their CPU per simulated second
+in force trials went from 0.24 to 0.12 s and from 0.17 to 0.09 s (``bench/trial_cpu.py``,
+docs/benchmarks.md "Speed").
 
 A ``PolledSubscription`` is a real subscription of the node (``ros2 node info`` lists it;
 remapping applies; the middleware receives and acknowledges every sample as before) that is
@@ -30,6 +33,10 @@ class PolledSubscription:
                  reliability=QoSReliabilityPolicy.RELIABLE,
                  durability=QoSDurabilityPolicy.VOLATILE):
         check_is_valid_msg_type(msg_type)
+        if isinstance(depth, bool) or not isinstance(depth, int) or depth < 1:
+            # KEEP_LAST with depth 0 is the middleware's default depth, not "none kept".
+            raise ValueError(f'a polled subscription keeps at least one sample: depth '
+                             f'{depth!r}')
         self.msg_type = msg_type
         self.topic = topic
         self.qos = QoSProfile(history=QoSHistoryPolicy.KEEP_LAST, depth=depth,
@@ -39,28 +46,37 @@ class PolledSubscription:
                                                self.qos.get_c_qos_profile())
         self._lock = threading.Lock()
 
+    def _live(self):
+        if self._handle is None:
+            raise RuntimeError(f'the polled subscription to {self.topic} was destroyed')
+        return self._handle
+
     @property
     def topic_name(self):
-        """The topic's resolved name (after remapping)."""
-        with self._handle:
-            return self._handle.get_topic_name()
+        """The topic's resolved name (after remapping); RuntimeError once destroyed."""
+        handle = self._live()
+        with handle:
+            return handle.get_topic_name()
 
     def get_publisher_count(self):
-        """Publishers matched with this subscription now."""
-        with self._handle:
-            return self._handle.get_publisher_count()
+        """Publishers matched with this subscription now; RuntimeError once destroyed."""
+        handle = self._live()
+        with handle:
+            return handle.get_publisher_count()
 
     def take(self):
-        """Every message received since the last call, oldest first (at most ``depth``)."""
+        """Every message received since the last call, oldest first (at most ``depth``);
+        nothing once destroyed."""
         taken = []
-        if self._handle is None:
-            return taken
-        with self._lock, self._handle:
-            while True:
-                msg_info = self._handle.take_message(self.msg_type, False)
-                if msg_info is None:
-                    return taken
-                taken.append(msg_info[0])
+        with self._lock:
+            if self._handle is None:
+                return taken
+            with self._handle:
+                while True:
+                    msg_info = self._handle.take_message(self.msg_type, False)
+                    if msg_info is None:
+                        return taken
+                    taken.append(msg_info[0])
 
     def destroy(self):
         """Destroy the subscription (idempotent)."""
