@@ -204,10 +204,9 @@ class RosCellPort:
             if name.startswith('/sim/') and not use_truth:
                 continue            # the simulated cell's, absent on a real one
             self._clients[name] = node.create_client(srv, name, callback_group=group)
-        # The 125 Hz arm state is read when a step asks for it, not a callback a sample
-        # (vial_common.polled), not 250 callbacks a simulated second.
-        # /joint_states keeps ten: another publisher's samples (without finger_width) may
-        # come between the bridge's.
+        # The 125 Hz arm state is read when a step asks for it (vial_common.polled) instead
+        # of 250 callbacks a simulated second. /joint_states keeps ten: another publisher's
+        # samples (without finger_width) may come between the bridge's.
         self._polled = {
             'tcp': (PolledSubscription(node, PoseStamped, '/ur5/tcp_pose', depth=1), None),
             'joints': (PolledSubscription(node, JointState, '/joint_states', depth=10),

@@ -102,9 +102,10 @@ PARAMETERS = {
 }
 
 RELIABLE = QoSProfile(depth=2, reliability=QoSReliabilityPolicy.RELIABLE)
-# Deep: the bridge sends 125 poses a second, and a keep-last reader whose callbacks lag (a
-# loaded host: half a second was seen) would otherwise drop the very samples it needs.
-POSE_HISTORY = 1000   # TCP samples kept: 8 s at the bridge's 125 Hz
+# TCP samples the middleware keeps for the polled reader: 8 s at the bridge's 125 Hz, deep
+# enough that a request waiting on a loaded host (half a second was seen) still finds the
+# sample of its image's stamp.
+POSE_HISTORY = 1000
 INFO_HISTORY = 10     # camera_info messages kept, to find the one of an image's stamp
 
 
@@ -220,6 +221,12 @@ class RackDetector(Node):
             self._infos.append(msg)
             self._cond.notify_all()
 
+    def _take_image(self):
+        """The newest frame received since the last look, into ``_image`` (lock held)."""
+        frames = self._image_sub.take()
+        if frames:
+            self._image = frames[-1]
+
     def _take_poses(self):
         """Move the TCP samples received since the last call into the history (lock held)."""
         for msg in self._pose_sub.take():
@@ -302,12 +309,6 @@ class RackDetector(Node):
         return K, (int(info.width), int(info.height))
 
     # The service -------------------------------------------------------------------------
-
-    def _take_image(self):
-        """The newest frame received since the last look, into ``_image`` (lock held)."""
-        frames = self._image_sub.take()
-        if frames:
-            self._image = frames[-1]
 
     def _on_detect(self, request, response):
         after = self.get_clock().now().nanoseconds
