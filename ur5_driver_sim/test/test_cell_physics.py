@@ -17,7 +17,8 @@ from ur5_driver_sim.scenario import load_scenario  # noqa: E402
 TRUTH_FIELDS = ('seed', 'rack_pose', 'rows', 'columns', 'pitch', 'slot_diameter',
                 'rack_height', 'slot_centres', 'slot_occupied', 'vial_state', 'vial_slot',
                 'vial_pose', 'vial_grasp_offset', 'vial_tilt', 'contact_force',
-                'peak_contact_force', 'camera_pose', 'hand_eye_error', 'rack_height_error')
+                'peak_contact_force', 'camera_pose', 'hand_eye_error', 'camera_mount',
+                'rack_height_error')
 
 DESCENT_SPEED = 0.02     # m/s; a careful insertion descent
 TRAVEL_SPEED = 0.2       # m/s

@@ -46,8 +46,9 @@ def _warnings(data):
 
 
 def _compile(scenario, scene=None, extrinsic=None):
-    xml = cell_model.build_mjcf(scenario, scene or cell_model.nominal_scene(scenario), extrinsic)
-    model = mujoco.MjModel.from_xml_string(xml)
+    scene = scene or cell_model.nominal_scene(scenario)
+    xml = cell_model.build_mjcf(scenario, scene, extrinsic)
+    model = cell_model.compile_model(scenario, scene, extrinsic)
     return xml, model, mujoco.MjData(model)
 
 

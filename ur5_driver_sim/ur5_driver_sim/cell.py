@@ -26,6 +26,10 @@ from ur5_driver_sim import kinematics
 from ur5_driver_sim.digit_render import DigitRenderer, upsample_bilinear
 from vial_common.transforms import invert_transform, matrix_from_rotation_vector
 
+# The calibration board's generator: numpy's SeedSequence of (seed, this) is a stream
+# independent of the rack's (seed alone).
+_BOARD_STREAM = 0xB0A4D
+
 VIAL_STATES = ('at_pickup', 'in_grasp', 'in_slot', 'partial', 'on_rack', 'fallen')
 
 # A vial counts as seated when its bottom is within this of the slot floor (a vial leaning on
@@ -91,7 +95,9 @@ def sample_scene(scenario, seed):
     ranges), the occupied slots (a uniform subset of round(occupied_fraction * N) slots, at
     most N - 1), the rack height error (Gaussian), and the vial's place in its pick-up slot
     (uniform on the disc of radius errors.pickup_offset_max). Same seed, same scene, bit for
-    bit.
+    bit. The calibration board's centre and yaw (uniform in their ranges) come from a second
+    generator of the same seed, so that the rack scenes of a seed are the same with the board
+    or without it.
     """
     t, e = scenario['target_rack'], scenario['errors']
     rng = np.random.default_rng(seed)
@@ -105,10 +111,15 @@ def sample_scene(scenario, seed):
     height_error = float(rng.normal(0.0, e['rack_height_std']))
     radius = e['pickup_offset_max'] * math.sqrt(float(rng.uniform()))
     angle = float(rng.uniform(0.0, 2.0 * math.pi))
+    b = scenario['calibration_board']
+    board_rng = np.random.default_rng([seed, _BOARD_STREAM])
+    board_xy = (float(board_rng.uniform(*b['x_range'])), float(board_rng.uniform(*b['y_range'])))
+    board_yaw = float(board_rng.uniform(*b['yaw_range']))
     return cell_model.SceneSample(
         rack_xy=(x, y), rack_yaw=yaw, rack_height=t['height'] + height_error,
         occupied=tuple(bool(o) for o in occupied),
-        pickup_offset=(radius * math.cos(angle), radius * math.sin(angle)))
+        pickup_offset=(radius * math.cos(angle), radius * math.sin(angle)),
+        board_xy=board_xy, board_yaw=board_yaw)
 
 
 def hand_eye_error(scenario):
@@ -365,8 +376,7 @@ class Cell:
         self._hand_eye, self._hand_eye_rotation = hand_eye_error(scenario)
         self._extrinsic_true = self._extrinsic_nominal @ self._hand_eye
         self._scene = cell_model.nominal_scene(scenario)
-        xml = cell_model.build_mjcf(scenario, self._scene, self._extrinsic_true)
-        self.model = mujoco.MjModel.from_xml_string(xml)
+        self.model = cell_model.compile_model(scenario, self._scene, self._extrinsic_true)
         self.data = mujoco.MjData(self.model)
         self._index()
         grip = scenario['gripper']
@@ -887,7 +897,10 @@ class Cell:
         target rack and its vials), camera_pose (true, 4x4), hand_eye_error ((3,) true minus
         nominal camera position in base_link, m), rack_height_error (m); and, beyond the
         message: hand_eye_rotation_error ((3,) rad, rotation vector in the optical frame),
-        rack_height_nominal, gripper_width, vial_grasped, time.
+        camera_mount (4x4, true tool0 -> optical frame, what a hand-eye calibration should
+        find), board_pose (4x4, the ChArUco pattern's frame, :func:`cell_model.board_pose`;
+        None without ``calibration_board.enabled``), rack_height_nominal, gripper_width,
+        vial_grasped, time.
         """
         t = self.scenario['target_rack']
         vial = self.vial_pose()
@@ -910,6 +923,9 @@ class Cell:
             hand_eye_error=camera[:3, 3] - self.camera_pose(true=False)[:3, 3],
             rack_height_error=float(self._scene.rack_height - t['height']),
             hand_eye_rotation_error=self._hand_eye_rotation.copy(),
+            camera_mount=self._extrinsic_true.copy(),
+            board_pose=(cell_model.board_pose(self.scenario, self._scene)
+                        if self.scenario['calibration_board']['enabled'] else None),
             rack_height_nominal=float(t['height']),
             gripper_width=self.gripper_width(),
             vial_grasped=bool(self._grasped),

@@ -14,14 +14,18 @@ materials). The cell's parts are primitives only, so that contact is real and ch
   (the real linkage does it), each driven by a force-limited position servo (the force limit
   is the grip force), with fingertip pads of the scenario's kind; a ``tcp`` site at the pad
   centre; a wrist camera.
+* With ``calibration_board.enabled``, a ChArUco board on the bench (a visual box whose top
+  face carries the printed pattern as a texture: :func:`board_texture_png`, handed to MuJoCo
+  as an asset by :func:`compile_model`).
 * The target rack: rows x columns round slots, each a ring of 12 boxes around the hole, with
   an optional 45 deg lead-in chamfer ring of inclined boxes, over a floor plate; occupied
   slots hold static vials. The pick-up rack is built the same way, holding the free vial.
 
 A scene sample (:class:`SceneSample`) carries what changes per reset: the target rack's pose
-and true height, its occupancy, and the pick-up vial's place in its slot. Every slot of the
-target rack carries a static vial geom; vacant ones are switched off (no contacts, hidden),
-so :func:`apply_scene` can move to a new sample in place without recompiling.
+and true height, its occupancy, the pick-up vial's place in its slot and the board's pose.
+Every slot of the target rack carries a static vial geom; vacant ones are switched off (no
+contacts, hidden), so :func:`apply_scene` can move to a new sample in place without
+recompiling.
 
 No rclpy; MuJoCo only to edit a compiled model in place (:func:`apply_scene`).
 """
@@ -29,6 +33,7 @@ No rclpy; MuJoCo only to edit a compiled model in place (:func:`apply_scene`).
 import dataclasses
 import math
 
+import cv2
 import mujoco
 import numpy as np
 
@@ -66,6 +71,8 @@ VIAL_JOINT = 'vial_joint'
 TARGET_RACK_BODY = 'target_rack'
 PICKUP_RACK_BODY = 'pickup_rack'
 BENCH_BODY = 'bench'
+BOARD_BODY = 'calibration_board'
+BOARD_TEXTURE_FILE = 'calibration_board.png'   # the asset name compile_model hands MuJoCo
 HOME_KEY = 'home'
 
 # Contact bits. Robot (arm and gripper): type 2, affinity 1; static environment: type 1,
@@ -125,6 +132,8 @@ class SceneSample:
         occupied: one bool per slot, row-major (index = row * columns + column).
         pickup_offset: (x, y) of the vial's axis from its pick-up slot centre, in the pick-up
             rack's frame [m].
+        board_xy, board_yaw: the calibration board's centre on the bench [m] and its yaw
+            [rad] (used only with ``calibration_board.enabled``).
 
     """
 
@@ -133,16 +142,20 @@ class SceneSample:
     rack_height: float
     occupied: tuple
     pickup_offset: tuple = (0.0, 0.0)
+    board_xy: tuple = (0.0, 0.0)
+    board_yaw: float = 0.0
 
 
 def nominal_scene(scenario):
-    """Return the sample at the centre of the pose range, nominal height, every slot vacant."""
-    t = scenario['target_rack']
+    """Return the sample at the centre of the pose ranges, nominal height, every slot vacant."""
+    t, b = scenario['target_rack'], scenario['calibration_board']
     return SceneSample(
         rack_xy=(float(np.mean(t['x_range'])), float(np.mean(t['y_range']))),
         rack_yaw=float(np.mean(t['yaw_range'])),
         rack_height=float(t['height']),
-        occupied=(False,) * (t['rows'] * t['columns']))
+        occupied=(False,) * (t['rows'] * t['columns']),
+        board_xy=(float(np.mean(b['x_range'])), float(np.mean(b['y_range']))),
+        board_yaw=float(np.mean(b['yaw_range'])))
 
 
 def yaw_transform(x, y, z, yaw):
@@ -157,6 +170,62 @@ def yaw_transform(x, y, z, yaw):
 def rack_pose(scene):
     """Return the target rack frame (centre of its top face, z up) in base_link."""
     return yaw_transform(scene.rack_xy[0], scene.rack_xy[1], scene.rack_height, scene.rack_yaw)
+
+
+def board_size(scenario):
+    """Return the board's (width, height) [m]: the printed pattern and its white margin."""
+    b = scenario['calibration_board']
+    return tuple(n * b['square_length'] + 2.0 * b['margin'] for n in b['squares'])
+
+
+def board_pose(scenario, scene):
+    """Return the pattern's frame in base_link, as OpenCV's ChArUco board defines it.
+
+    ``cv2.aruco.CharucoBoard``'s object points lie in the board's z = 0 plane, origin at the
+    pattern's top-left corner (the first row and column of the image ``generateImage``
+    draws), x along its columns, y down its rows, z into the board. MuJoCo maps the texture
+    onto the box's top face with image rows along the body's -y, so that frame is the body
+    frame moved to the pattern's corner and turned half a turn about x.
+    """
+    b = scenario['calibration_board']
+    half = (b['squares'][0] * b['square_length'] / 2.0,
+            b['squares'][1] * b['square_length'] / 2.0)
+    body = yaw_transform(scene.board_xy[0], scene.board_xy[1], b['thickness'], scene.board_yaw)
+    corner = np.eye(4)
+    corner[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    corner[:3, 3] = (-half[0], half[1], 0.0)
+    return body @ corner
+
+
+def board_texture_png(scenario):
+    """Return the board's printed face as PNG bytes (grey; pattern inside a white margin)."""
+    b = scenario['calibration_board']
+    dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, b['dictionary']))
+    board = cv2.aruco.CharucoBoard(tuple(b['squares']), b['square_length'],
+                                   b['marker_length'], dictionary)
+    ppm = b['texture_px_per_m']
+    margin = int(round(b['margin'] * ppm))
+    pattern = tuple(int(round(n * b['square_length'] * ppm)) for n in b['squares'])
+    image = board.generateImage(pattern, marginSize=0, borderBits=1)
+    image = cv2.copyMakeBorder(image, margin, margin, margin, margin, cv2.BORDER_CONSTANT,
+                               value=255)
+    ok, png = cv2.imencode('.png', image)
+    if not ok:
+        raise RuntimeError('could not encode the calibration board texture')
+    return png.tobytes()
+
+
+def model_assets(scenario):
+    """Return the files :func:`build_mjcf`'s text names ({name: bytes}; maybe empty)."""
+    if scenario['calibration_board']['enabled']:
+        return {BOARD_TEXTURE_FILE: board_texture_png(scenario)}
+    return {}
+
+
+def compile_model(scenario, scene, camera_extrinsic=None):
+    """Return the compiled MjModel of :func:`build_mjcf`, with its assets."""
+    return mujoco.MjModel.from_xml_string(build_mjcf(scenario, scene, camera_extrinsic),
+                                          model_assets(scenario))
 
 
 def slot_offsets(rows, columns, pitch):
@@ -580,6 +649,12 @@ def build_mjcf(scenario, scene, camera_extrinsic=None):
     x.line('<texture name="bench" type="2d" builtin="flat" width="64" height="64" '
            'rgb1="0.55 0.45 0.35" mark="random" markrgb="0.5 0.42 0.33" random="0.1"/>')
     x.line('<material name="bench" texture="bench" texrepeat="8 8"/>')
+    board = scenario['calibration_board']
+    if board['enabled']:
+        # Mapped once over the box's top face (texrepeat 1 1, not uniform): see board_pose.
+        x.line(f'<texture name="{BOARD_BODY}" type="2d" file="{BOARD_TEXTURE_FILE}"/>')
+        x.line(f'<material name="{BOARD_BODY}" texture="{BOARD_BODY}" texrepeat="1 1" '
+               'texuniform="false" specular="0" shininess="0"/>')
     x.close('asset')
 
     x.open('worldbody')
@@ -611,6 +686,16 @@ def build_mjcf(scenario, scene, camera_extrinsic=None):
     _rack_geoms(x, 'target', target['rows'], target['columns'], target, target['chamfer'],
                 target['height'], vial, scene.occupied)
     x.close('body')
+    if board['enabled']:
+        # A visual geom only: the routine looks at the board and never touches it.
+        w, h = board_size(scenario)
+        x.open(f'body name="{BOARD_BODY}" '
+               f'pos="{_v((scene.board_xy[0], scene.board_xy[1], board["thickness"]))}" '
+               f'quat="{_yaw_quat(scene.board_yaw)}"')
+        x.line(f'<geom class="visual" name="{BOARD_BODY}" type="box" material="{BOARD_BODY}" '
+               f'pos="{_v((0, 0, -board["thickness"] / 2.0))}" '
+               f'size="{_v((w / 2.0, h / 2.0, board["thickness"] / 2.0))}"/>')
+        x.close('body')
     # Pick-up rack: slot 0 is the free vial's, the others hold static vials.
     P = pickup_pose(scenario)
     x.open(f'body name="{PICKUP_RACK_BODY}" pos="{_v(P[:3, 3])}" '
@@ -695,3 +780,9 @@ def apply_scene(model, scenario, scene):
         model.geom_conaffinity[gid] = _ENV_BITS[1] if on else 0
         model.geom_group[gid] = 3 if on else HIDDEN_GROUP
         model.geom_rgba[gid] = rgba if on else (0.0, 0.0, 0.0, 0.0)
+    if scenario['calibration_board']['enabled']:
+        board = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, BOARD_BODY)
+        model.body_pos[board] = (scene.board_xy[0], scene.board_xy[1],
+                                 scenario['calibration_board']['thickness'])
+        model.body_quat[board] = (math.cos(scene.board_yaw / 2.0), 0.0, 0.0,
+                                  math.sin(scene.board_yaw / 2.0))

@@ -96,6 +96,15 @@ RANGES = {
     'camera.rate': (0.0, 120.0),
     'camera.near': (0.001, 1.0),
     'camera.far': (0.1, 100.0),
+    'calibration_board.squares': (3, 20),
+    'calibration_board.square_length': (0.005, 0.2),
+    'calibration_board.marker_length': (0.003, 0.2),
+    'calibration_board.margin': (0.0, 0.1),
+    'calibration_board.thickness': (0.0005, 0.05),
+    'calibration_board.texture_px_per_m': (1000, 20000),
+    'calibration_board.x_range': (-1.5, 1.5),
+    'calibration_board.y_range': (-1.5, 1.5),
+    'calibration_board.yaw_range': (-math.pi, math.pi),
     'wrench.noise_std': (0.0, 100.0),
     'wrench.torque_noise_std': (0.0, 50.0),
     'wrench.precision': (0.0, 100.0),
@@ -129,6 +138,10 @@ CHOICES = {
     'physics.integrator': ('Euler', 'implicit', 'implicitfast', 'RK4'),
     'physics.cone': ('pyramidal', 'elliptic'),
     'gripper.fingertips': ('rubber', 'digit'),
+    # The cv2.aruco predefined dictionaries a ChArUco board of up to 20 x 20 squares fits in.
+    'calibration_board.dictionary': ('DICT_4X4_250', 'DICT_4X4_1000', 'DICT_5X5_100',
+                                     'DICT_5X5_250', 'DICT_5X5_1000', 'DICT_6X6_250',
+                                     'DICT_6X6_1000'),
 }
 
 
@@ -349,7 +362,23 @@ def validate(scenario):
              'must be below vial.height')
     cam = s['camera']
     _require(cam['near'] < cam['far'], 'camera.near', 'must be below camera.far')
+    _check_board(s['calibration_board'])
     return scenario
+
+
+def _check_board(b):
+    for key in ('x_range', 'y_range', 'yaw_range'):
+        _require(b[key][0] <= b[key][1], f'calibration_board.{key}', 'must be [low, high]')
+    _require(b['marker_length'] < b['square_length'], 'calibration_board.marker_length',
+             'must be below square_length (the marker lies inside a square)')
+    markers = b['squares'][0] * b['squares'][1] // 2
+    size = int(b['dictionary'].rsplit('_', 1)[1])
+    _require(markers <= size, 'calibration_board.squares',
+             f'{b["squares"][0]} x {b["squares"][1]} squares need {markers} markers, more than '
+             f'{b["dictionary"]} holds ({size})')
+    texels = b['square_length'] * b['texture_px_per_m']
+    _require(texels >= 20, 'calibration_board.texture_px_per_m',
+             f'gives {texels:.0f} texels a square; at least 20 are needed to draw its marker')
 
 
 def load_scenario(name_or_path=REFERENCE, overrides=None):

@@ -493,6 +493,7 @@ class Ur5Bridge(Node):
         msg.camera_pose = pose_msg(truth['camera_pose'])
         e = truth['hand_eye_error']
         msg.hand_eye_error = Vector3(x=float(e[0]), y=float(e[1]), z=float(e[2]))
+        msg.camera_mount = pose_msg(truth['camera_mount'])
         msg.rack_height_error = float(truth['rack_height_error'])
         return msg
 

@@ -27,4 +27,5 @@ float64 contact_force                   # vial-rack contact force magnitude now 
 float64 peak_contact_force              # largest vial-rack contact force since reset [N]
 geometry_msgs/Pose camera_pose          # true wrist-camera optical frame pose [m]
 geometry_msgs/Vector3 hand_eye_error    # true minus nominal camera position [m]
+geometry_msgs/Pose camera_mount         # true tool0 -> camera optical frame (hand-eye truth) [m]
 float64 rack_height_error               # true minus nominal rack height [m]

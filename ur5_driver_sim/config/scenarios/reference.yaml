@@ -190,6 +190,26 @@ camera:
   near: 0.01               # m; near clip plane
   far: 3.0                 # m; far clip plane
 
+calibration_board:
+  # A ChArUco board lying on the bench for the hand-eye calibration (vial_calibrate_hand_eye,
+  # scenario hand_eye_calibration); not in the cell while enabled is false. OpenCV's
+  # cv2.aruco.CharucoBoard pattern printed on A4 (297 x 210 mm): 8 x 6 squares of 28 mm is
+  # 224 x 168 mm of pattern, inside a white margin, glued flat on a 3 mm board. It must match
+  # the calibration's board file (vial_perception/config/charuco_board.yaml).
+  enabled: false               # the reference cell has no board on its bench
+  squares: [8, 6]              # squares along the board's x (its long side) and y
+  square_length: 0.028         # m; chessboard square
+  marker_length: 0.021         # m; ArUco marker inside each white square
+  dictionary: DICT_5X5_100     # cv2.aruco predefined dictionary of the markers
+  margin: 0.010                # m; white paper around the pattern
+  thickness: 0.003             # m; the board's top face above the bench
+  texture_px_per_m: 6000       # texels per metre of the printed pattern (6 per mm)
+  # Board centre and yaw, drawn per reset from the reset seed: the calibration does not know
+  # them. Within the home camera's view (footprint about 0.42 x 0.56 m at the bench).
+  x_range: [-0.52, -0.46]      # m
+  y_range: [-0.14, -0.06]      # m
+  yaw_range: [-0.5236, 0.5236] # rad; +-30 deg
+
 wrench:
   # The CB3's TCP force estimate from joint currents (no F/T sensor). The cell reports the ideal
   # external wrench; ur5_driver_sim.wrench_model adds this offset and noise:
