@@ -37,6 +37,7 @@ setup(
     entry_points={
         'console_scripts': [
             'rack_detector = vial_perception.rack_detector:main',
+            'vial_calibrate_hand_eye = vial_perception.calibrate_hand_eye:main',
             'realsense_camera = vial_perception.realsense_camera:main',
             'build_dataset = vial_perception.build_dataset:main',
             'label_frames = vial_perception.label_frames:main',

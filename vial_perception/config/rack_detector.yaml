@@ -11,6 +11,7 @@ rack_detector:
     slot_pitch: 0.025                    # [m] slot centre distance (bounds without neighbours)
     camera_mount_xyz: [0.0, -0.09, 0.04] # [m] tool0 -> camera_color_optical_frame
     camera_mount_rpy: [0.0, 0.0, 0.0]    # [rad] tool0 -> optical frame, R = Rz Ry Rx
+    camera_calibration_file: ''          # vial_calibrate_hand_eye's file; set: replaces the two above
     tcp_offset_xyz: [0.0, 0.0, 0.15]     # [m] tool0 -> TCP (what /ur5/tcp_pose reports)
     tcp_offset_rpy: [0.0, 0.0, 0.0]      # [rad]
     hough_dp: 1.0                        # [1] inverse accumulator resolution

@@ -252,3 +252,51 @@ def test_detects_a_vacant_slot_and_publishes(ros_client, sensors, frames, detect
         time.sleep(0.05)
     assert fake.detections and fake.detections[-1].success
     assert fake.debug and fake.debug[-1].encoding == 'rgb8' and fake.debug[-1].width == 640
+
+
+# --- the hand-eye calibration file ------------------------------------------------------------
+
+def _calibration(tmp_path, name, **camera):
+    from vial_perception import hand_eye
+    intrinsics = hand_eye.Intrinsics.from_values(
+        camera.get('width', 640), camera.get('height', 480),
+        [camera.get('fx', 615.0), 0, 320.0, 0, 615.0, 240.0, 0, 0, 1])
+    X = geometry.transform((0.001, -0.091, 0.0395), (0.0, 0.001, 0.0))
+    return hand_eye.write_calibration(tmp_path / name, X, intrinsics), X
+
+
+def test_a_calibration_file_that_cannot_be_read_stops_the_node_at_start(nodes, tmp_path):
+    bad = tmp_path / 'hand_eye.yaml'
+    bad.write_text('format: vial_perception/hand_eye_calibration\nversion: 1\nmount_xyz: [\n')
+    proc = nodes.start('vial_perception', 'rack_detector',
+                       params={'camera_calibration_file': str(bad)})
+    assert proc.wait(60) != 0
+    assert f'camera_calibration_file: hand-eye calibration {bad} is not valid YAML' in \
+        nodes.output(proc)
+
+
+def test_the_calibrated_mount_is_used_and_another_cameras_file_is_refused(
+        ros_client, sensors, frames, nodes, tmp_path):
+    fake, _ = sensors
+    good, X = _calibration(tmp_path, 'good.yaml')
+    other, _ = _calibration(tmp_path, 'other.yaml', width=1280, height=720)
+    clients = {}
+    for name, path in (('good', good), ('other', other)):
+        nodes.start('vial_perception', 'rack_detector', '-r', f'__node:=detector_{name}',
+                    '-r', f'/rack_detector/detect:=/{name}/detect',
+                    params={'camera_calibration_file': str(path), 'image_timeout': 1.0,
+                            'companion_timeout': 5.0, 'publish_debug_image': False})
+        clients[name] = ros_client.node.create_client(DetectRack, f'/{name}/detect')
+        ros_client.wait_for_service(clients[name], timeout=60)
+    fake.wait_matched()
+    fake.warm_up()
+    fake.start(frames['scene'])
+    response = _detect(ros_client, clients['good'])
+    assert response.success, response.message
+    p = response.detection.camera_pose.position
+    expected = geometry.camera_from_tcp(frames['tcp'], geometry.transform((0, 0, 0.15)), X)
+    assert np.allclose((p.x, p.y, p.z), expected[:3, 3], atol=1e-6)
+    response = _detect(ros_client, clients['other'])
+    assert not response.success
+    assert 'camera_calibration_file does not fit this camera' in response.message
+    assert 'made with a 1280 x 720 camera, this one is 640 x 480' in response.message

@@ -22,6 +22,18 @@ def rpy_matrix(roll, pitch, yaw):
     ])
 
 
+def rpy_from_matrix(R):
+    """Return ``(roll, pitch, yaw)`` [rad] with ``rpy_matrix(roll, pitch, yaw) == R``.
+
+    Pitch in [-pi/2, pi/2]; at pitch = +-pi/2 (gimbal lock) roll is 0 and yaw takes the rest.
+    """
+    R = np.asarray(R, dtype=np.float64)
+    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
+    if abs(R[2, 0]) < 1.0 - 1e-12:
+        return (math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0]))
+    return (0.0, pitch, math.atan2(-R[0, 1], R[1, 1]))
+
+
 def transform(xyz, rpy=(0.0, 0.0, 0.0)):
     """Return the 4 x 4 transform of a translation [m] and roll-pitch-yaw [rad]."""
     xyz = np.asarray(xyz, dtype=np.float64).reshape(-1)

@@ -15,6 +15,11 @@ Decisions documented here:
   stamp, within ``pose_tolerance``) times the inverse tool offset (``tcp_offset_*``, tool0 to
   TCP) times the NOMINAL hand-eye calibration (``camera_mount_*``, tool0 to the optical
   frame). The true camera may sit elsewhere; the detector cannot know and must not.
+- With ``camera_calibration_file`` set, the mount is that file's (``vial_calibrate_hand_eye``
+  writes it) and ``camera_mount_*`` are not used; a file that cannot be read, or is not a
+  hand-eye calibration, stops the node at start with the reason. The file names the camera
+  it was made with: a camera_info of another size or intrinsics is refused at every request
+  (``success: false``), never projected with a mount measured on another camera.
 - Pixels are projected onto the plane ``z = rack_height`` (the nominal ``r_z``).
 - Bad input is never a crash: no image, no camera_info, an image whose encoding is not rgb8
   or bgr8 or whose size differs from camera_info's, no pose near the image stamp, a camera
@@ -53,6 +58,7 @@ from vial_common.polled import PolledSubscription
 from vial_perception import classifier
 from vial_perception import detector
 from vial_perception import geometry
+from vial_perception import hand_eye
 from vial_perception import image_io
 
 WEIGHTS_NAME = os.path.join('weights', 'slot_classifier.pt')
@@ -70,6 +76,8 @@ PARAMETERS = {
                          'camera_color_optical_frame translation [m]', None),
     'camera_mount_rpy': ([0.0, 0.0, 0.0], 'hand-eye calibration: tool0 -> optical frame '
                          'roll, pitch, yaw [rad] (R = Rz Ry Rx)', None),
+    'camera_calibration_file': ('', 'hand-eye calibration file of vial_calibrate_hand_eye; '
+                                'when set, its mount replaces camera_mount_xyz / _rpy', None),
     'tcp_offset_xyz': ([0.0, 0.0, 0.15], 'tool0 -> TCP translation [m] (the frame '
                        '/ur5/tcp_pose reports)', None),
     'tcp_offset_rpy': ([0.0, 0.0, 0.0], 'tool0 -> TCP roll, pitch, yaw [rad]', None),
@@ -141,6 +149,15 @@ class RackDetector(Node):
         params = {name: get(name).value for name in PARAMETERS}
         self._config = detector.config_from_parameters(params)
         self._mount = self._transform(params, 'camera_mount')
+        self._calibration = None        # the calibration file's camera section, when loaded
+        path = params['camera_calibration_file']
+        if path:
+            path = os.path.expanduser(path)
+            try:
+                self._mount, data = hand_eye.load_calibration(path)
+            except hand_eye.CalibrationFileError as e:
+                raise ValueError(f'camera_calibration_file: {e}') from None
+            self._calibration = (path, data['camera'])
         self._tool = self._transform(params, 'tcp_offset')
         self._image_timeout = float(params['image_timeout'])
         # The bridge publishes the image before its camera_info, and the three travel on
@@ -180,7 +197,9 @@ class RackDetector(Node):
             f'ready: weights {path}'
             + (f' (held-out accuracy {", ".join(f"{100 * a:.1f} %" for a in accuracy)})'
                if accuracy else '')
-            + f', r_z {self._config.rack_height:g} m, slot {self._config.slot_diameter:g} m')
+            + f', r_z {self._config.rack_height:g} m, slot {self._config.slot_diameter:g} m, '
+            + (f'camera mount from {self._calibration[0]}' if self._calibration else
+               'nominal camera mount (camera_mount_xyz / _rpy)'))
 
     # Set-up ------------------------------------------------------------------------------
 
@@ -308,6 +327,17 @@ class RackDetector(Node):
             raise ValueError(f'camera_info size {info.width} x {info.height} is invalid')
         return K, (int(info.width), int(info.height))
 
+    def _check_calibrated_camera(self, info):
+        """Raise ValueError when the loaded calibration was made with another camera."""
+        if self._calibration is None:
+            return
+        path, camera = self._calibration
+        try:
+            hand_eye.check_camera(camera, hand_eye.Intrinsics.from_values(
+                info.width, info.height, info.k, info.d), path)
+        except hand_eye.CalibrationFileError as e:
+            raise ValueError(f'camera_calibration_file does not fit this camera: {e}') from None
+
     # The service -------------------------------------------------------------------------
 
     def _on_detect(self, request, response):
@@ -323,6 +353,7 @@ class RackDetector(Node):
         if reason is None:
             try:
                 K, size = self._intrinsics(info)
+                self._check_calibrated_camera(info)
                 rgb = image_io.decode(image_msg.encoding, image_msg.width, image_msg.height,
                                       image_msg.step, image_msg.data, expected_size=size)
             except ValueError as e:
