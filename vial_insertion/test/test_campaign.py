@@ -182,6 +182,12 @@ def test_bad_input_is_refused_before_anything_starts(tmp_path, capsys):
                           '--seed', '1000', '--resume']) == 2
     err = capsys.readouterr().err
     assert 'started with other trials' in err and '2' in err and '3' in err
+    # A campaign.json from before --param existed means no node parameters.
+    assert campaign.main(['--output', str(out), '--modalities', 'visual', '--trials', '2',
+                          '--seed', '1000', '--resume', '--param',
+                          'rack_detector:camera_calibration_file=/cell/hand_eye.yaml']) == 2
+    err = capsys.readouterr().err
+    assert 'started with other params: params {}' in err and 'hand_eye.yaml' in err
 
 
 def test_a_campaign_is_refused_while_another_cell_is_up_on_the_domain(tmp_path, ros_client,

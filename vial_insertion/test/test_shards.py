@@ -54,15 +54,16 @@ def test_shards_run_at_once_never_share_a_domain_nor_take_the_shells(monkeypatch
 def test_a_shard_command_is_the_campaigns_with_its_slice_and_output(tmp_path):
     argv = ['--modalities', 'visual,force', '--trials', '30', '--shards', '4', '--job=2',
             '--output', str(tmp_path), '--resume', '--set', 'errors.repeatability=0.0',
-            '--set', 'target_rack.rows=3', '--real-time-factor', '0', '--paper']
+            '--set', 'target_rack.rows=3', '--real-time-factor', '0', '--paper',
+            '--param', 'rack_detector:camera_calibration_file=/cell/hand_eye.yaml']
     args = campaign._parser().parse_args(argv)         # '--job' is argparse's abbreviation
     assert args.jobs == 2
     command = campaign.shard_command(args, 3, 4, tmp_path / 'shard_3_of_4', resume=False)
     assert command[1:3] == ['-m', 'vial_insertion.campaign']
     # The shard parses to the same campaign, less the sharding of the whole, plus its slice.
     shard = campaign._parser().parse_args(command[3:])
-    for name in ('modalities', 'trials', 'seed', 'scenario', 'set', 'real_time_factor',
-                 'runs_of', 'paper', 'record_images'):
+    for name in ('modalities', 'trials', 'seed', 'scenario', 'set', 'params',
+                 'real_time_factor', 'runs_of', 'paper', 'record_images'):
         assert getattr(shard, name) == getattr(args, name), name
     assert (shard.shard, shard.shards, shard.jobs, shard.resume, shard.no_progress) == \
         ('3/4', None, 1, False, True)
@@ -138,7 +139,10 @@ def test_shard_options_that_do_not_go_together_are_refused(tmp_path, capsys):
             (['--shard', '4/3'], '1 <= K <= N'),
             (['--shard', '1/2', '--shards', '2'], 'not both'),
             (['--jobs', '2'], 'go with --shards'),
-            (['--shards', '4', '--jobs', '2', '--domain-base', '101'], 'up to 101')):
+            (['--shards', '4', '--jobs', '2', '--domain-base', '101'], 'up to 101'),
+            (['--param', 'rack_detector=1'], 'expects NODE:NAME=VALUE'),
+            (['--param', 'nobody:x=1'], "no node 'nobody'"),
+            (['--param', 'rack_detector:x'], '--param expects KEY=VALUE')):
         assert campaign.main(['--output', out, *argv]) == 2, argv
         assert message in capsys.readouterr().err, argv
     assert not (tmp_path / 'c').exists()

@@ -17,7 +17,7 @@ from ament_index_python.packages import get_package_prefix
 import pytest
 
 from tool_processes import processes, Tool, wait_gone
-from vial_insertion.system import NODES, System, SystemConflictError
+from vial_insertion.system import NODES, parse_node_params, System, SystemConflictError
 
 pytestmark = pytest.mark.ros
 
@@ -129,3 +129,17 @@ def test_the_urscript_system_runs_the_real_cell_parameters():
 def test_options_of_the_other_backend_are_refused(kwargs, named):
     with pytest.raises(ValueError, match=named):
         System(**kwargs)
+
+
+def test_node_parameters_are_parsed_per_node_and_a_bad_one_is_named():
+    # vial_system, vial_trials and vial_campaign take --param the same way.
+    assert parse_node_params(['rack_detector:camera_calibration_file=/cell/he.yaml',
+                              'rack_detector:threads=2', 'force_monitor:ratio=0.3']) == {
+        'rack_detector': {'camera_calibration_file': '/cell/he.yaml', 'threads': '2'},
+        'force_monitor': {'ratio': '0.3'}}
+    for text, match in (('threads=2', 'expects NODE:NAME=VALUE'),
+                        (':threads=2', 'expects NODE:NAME=VALUE'),
+                        ('rack_detectr:threads=2', "no node 'rack_detectr'"),
+                        ('rack_detector:threads', 'expects KEY=VALUE')):
+        with pytest.raises(ValueError, match=match):
+            parse_node_params([text])

@@ -51,6 +51,7 @@ import yaml
 
 from vial_insertion import modalities
 from vial_insertion.system import FINGERTIPS_KEY, parent_death_signal, parse_assignment
+from vial_insertion.system import parse_node_params
 from vial_insertion.system import System, SystemStartError
 from vial_insertion.trials import add_trial_arguments, FINGERTIPS, result_record, TrialClient
 
@@ -58,8 +59,10 @@ CAMPAIGN_FILE = 'campaign.json'
 RESULTS_FILE = 'results.jsonl'
 BAG_NAME = 'bag'
 # Keys of campaign.json that a resumed campaign must share with the one it continues.
-IDENTITY_KEYS = ('modalities', 'trials', 'seed', 'scenario', 'overrides', 'record_images',
-                 'real_time_factor', 'shard')
+IDENTITY_KEYS = ('modalities', 'trials', 'seed', 'scenario', 'overrides', 'params',
+                 'record_images', 'real_time_factor', 'shard')
+# What an identity key means when a campaign.json lacks it (written before the key existed).
+IDENTITY_DEFAULTS = {'params': {}}
 MAX_DOMAIN = 101
 RECORDER_READY_TIMEOUT = 30.0   # [s wall] for vial_recorder to subscribe
 # [s wall] for vial_recorder to write a trial result the orchestrator published before it
@@ -160,12 +163,13 @@ class Campaign:
             if not meta.exists():
                 raise CampaignError(f'--resume: {meta} does not exist (no campaign to resume)')
             old = json.loads(meta.read_text())
-            differ = [k for k in IDENTITY_KEYS if old.get(k) != identity.get(k)]
+            old = {k: old.get(k, IDENTITY_DEFAULTS.get(k)) for k in IDENTITY_KEYS}
+            differ = [k for k in IDENTITY_KEYS if old[k] != identity.get(k)]
             if differ:
                 raise CampaignError(
                     '--resume: the campaign in {} was started with other {}: {}'.format(
                         self.output, ', '.join(differ),
-                        '; '.join(f'{k} {old.get(k)!r} (now {identity.get(k)!r})'
+                        '; '.join(f'{k} {old[k]!r} (now {identity.get(k)!r})'
                                   for k in differ)))
         else:
             # A directory where a campaign only failed to start (campaign.json and logs,
@@ -335,7 +339,7 @@ def run(identity, output, resume=False, log=print, progress=True):
             system = System(fingertips=tips, scenario=identity['scenario'],
                             seed=identity['seed'], overrides=identity['overrides'],
                             real_time_factor=identity['real_time_factor'],
-                            log_dir=logs / tips)
+                            params=identity.get('params') or {}, log_dir=logs / tips)
             with system:
                 client = TrialClient()
                 try:
@@ -465,11 +469,12 @@ def main(argv=None):
                                 'fingertips follow the modality (rubber for visual and force, '
                                 'DIGIT for tactile and force_tactile, as in the paper)')
         validate_overrides(args.scenario, overrides)
+        params = parse_node_params(args.params)
     except (ValueError, CampaignError) as e:
         print(f'vial_campaign: {e}', file=sys.stderr)
         return 2
     identity = {'modalities': names, 'trials': args.trials, 'seed': args.seed,
-                'scenario': args.scenario, 'overrides': overrides,
+                'scenario': args.scenario, 'overrides': overrides, 'params': params,
                 'record_images': args.record_images, 'real_time_factor': args.real_time_factor,
                 'shard': list(shard) if shard else None}
 
@@ -582,6 +587,8 @@ def shard_command(args, k, n, output, resume):
                '--runs-of', str(args.runs_of)]
     for assignment in args.set:
         command += ['--set', assignment]
+    for assignment in args.params:
+        command += ['--param', assignment]
     command += ['--record-images'] * bool(args.record_images) + ['--paper'] * bool(args.paper)
     command += ['--shard', f'{k}/{n}', '--output', str(output), '--no-progress']
     return command + (['--resume'] if resume else [])

@@ -110,6 +110,26 @@ def parse_assignment(text, what='--set'):
     return key.strip(), value
 
 
+def parse_node_params(texts):
+    """Parse ``--param NODE:NAME=VALUE`` texts into ``{node: {name: value text}}``.
+
+    Raises:
+        ValueError: a text without ``NODE:`` or ``=``, or a node the system does not run.
+
+    """
+    params = {}
+    for text in texts:
+        node, sep, assignment = text.partition(':')
+        if not sep or not node.strip():
+            raise ValueError(f'--param expects NODE:NAME=VALUE, got {text!r}')
+        node = node.strip()
+        if node not in NODES:
+            raise ValueError(f'--param {text!r}: no node {node!r}; the nodes are {list(NODES)}')
+        key, value = parse_assignment(assignment, '--param')
+        params.setdefault(node, {})[key] = value
+    return params
+
+
 def _absolute_scenario(scenario):
     """A scenario path made absolute (a name stays a name): the nodes may run elsewhere."""
     path = pathlib.Path(scenario).expanduser()
@@ -509,13 +529,7 @@ def _parser():
 
 def _system_from_args(args):
     overrides = dict(parse_assignment(text) for text in args.overrides)
-    params = {}
-    for text in args.params:
-        node, sep, assignment = text.partition(':')
-        if not sep:
-            raise ValueError(f'--param expects NODE:NAME=VALUE, got {text!r}')
-        key, value = parse_assignment(assignment, '--param')
-        params.setdefault(node, {})[key] = value
+    params = parse_node_params(args.params)
     return System(fingertips=args.fingertips, scenario=args.scenario, seed=args.seed,
                   overrides=overrides, backend=args.backend,
                   real_time_factor=args.real_time_factor, params=params,

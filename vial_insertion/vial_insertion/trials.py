@@ -32,7 +32,8 @@ from vial_msgs.srv import ResetScene
 
 from vial_common.executors import QueueAwareExecutor
 from vial_insertion import modalities
-from vial_insertion.system import parse_assignment, System, SystemStartError
+from vial_insertion.system import parse_assignment, parse_node_params, System
+from vial_insertion.system import SystemStartError
 
 # The fingertips each modality runs with (the paper: rubber pads for visual and force, the
 # DIGIT fingertips for the tactile method): each modality's own ``fingertips``.
@@ -141,7 +142,7 @@ def summary(records):
 
 
 def run(modality_names, trials, seed, output=None, scenario='reference', log_dir=None,
-        real_time_factor=1.0, overrides=None, out=print):
+        real_time_factor=1.0, overrides=None, out=print, params=None):
     """Run the trials (module docstring); return the list of result records."""
     records = []
     groups = collections.OrderedDict()
@@ -153,7 +154,7 @@ def run(modality_names, trials, seed, output=None, scenario='reference', log_dir
             out(f'bringing the cell up with {fingertips} fingertips for {", ".join(names)}')
             system = System(fingertips=fingertips, scenario=scenario, seed=seed,
                             overrides=overrides, real_time_factor=real_time_factor,
-                            log_dir=log_dir)
+                            log_dir=log_dir, params=params)
             with system:     # started on entry, stopped on exit
                 out(f'system up (logs in {system.log_dir})')
                 client = TrialClient()
@@ -188,6 +189,11 @@ def add_trial_arguments(parser, modalities, trials, seed):
     parser.add_argument('--seed', type=int, default=seed,
                         help='scene seed of the first trial (trial k uses seed + k)')
     parser.add_argument('--scenario', default='reference', help='scenario name or YAML path')
+    parser.add_argument('--param', dest='params', action='append', default=[],
+                        metavar='NODE:NAME=VALUE',
+                        help='extra ROS parameter of one node, as vial_system takes it, e.g. '
+                             'rack_detector:camera_calibration_file=/abs/hand_eye.yaml '
+                             '(repeatable)')
 
 
 def _parser():
@@ -224,9 +230,10 @@ def main(argv=None):
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         overrides = dict(parse_assignment(text) for text in args.set)
+        params = parse_node_params(args.params)
         records = run(names, args.trials, args.seed, args.output, args.scenario, args.log_dir,
                       args.real_time_factor, overrides,
-                      out=lambda line: print(line, flush=True))
+                      out=lambda line: print(line, flush=True), params=params)
     except (SystemStartError, RuntimeError, ValueError) as e:
         print(f'vial_trials: {e}', file=sys.stderr)
         return 1
