@@ -10,7 +10,10 @@ values (`-p scene.<dotted.key>:=value` of ur5_bridge) are not arguments here: gi
 YAML with `scenario:=/path/to/file.yaml`, or use `vial_system --set KEY=VALUE`. With
 `backend:=urscript` the bridge reads `ur5_bridge_urscript.yaml` and `robot_ip`, the scenario
 arguments do not apply, and the orchestrator judges by the paper's placed test (no
-/sim/truth), as `vial_system --backend urscript --robot-ip ADDRESS` does.
+/sim/truth), as `vial_system --backend urscript --robot-ip ADDRESS` does. With the mujoco
+backend rack_detector and the orchestrator take the cell's nominal geometry from the scenario
+(vial_insertion.system.scenario_geometry, as vial_system does); `camera_calibration:=FILE`
+gives rack_detector a hand-eye calibration (vial_calibrate_hand_eye's file).
 On this workspace's wheel-only environment launch is not installed; `vial_system` is.
 """
 
@@ -18,7 +21,7 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, SetEnvironmentVariable
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
 from launch.conditions import IfCondition
 from launch.substitutions import EnvironmentVariable, LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
@@ -72,6 +75,10 @@ def generate_launch_description():
             description="digit_tracker's calibration_file (default: the simulated DIGITs' "
                         'shipped calibration with the mujoco backend, ~/.ros/vial_tactile/'
                         'digit_calibration.yaml otherwise)'),
+        DeclareLaunchArgument(
+            'camera_calibration', default_value='',
+            description="rack_detector's camera_calibration_file: a hand-eye calibration of "
+                        "vial_calibrate_hand_eye ('' = the nominal camera_mount_* parameters)"),
     ]
     simulated = IfCondition(PythonExpression(["'", backend, "' == 'mujoco'"]))
     real = IfCondition(PythonExpression(["'", backend, "' == 'urscript'"]))
@@ -108,7 +115,7 @@ def generate_launch_description():
         profile,
         bridge,
         real_bridge,
-        node('vial_perception', 'rack_detector'),
+        OpaqueFunction(function=_geometry_nodes(node, backend)),
         Node(package='vial_tactile', executable='digit_tracker', name='digit_tracker',
              output='screen', parameters=[
                  _params_file('vial_tactile', 'digit_tracker'),
@@ -118,8 +125,23 @@ def generate_launch_description():
              condition=IfCondition(PythonExpression(["'", fingertips, "' == 'digit'"]))),
         node('vial_insertion', 'force_monitor'),
         node('vial_insertion', 'search_planner'),
-        # No /sim/truth on a real cell: trials are judged by the paper's placed test.
-        node('vial_insertion', 'orchestrator', extra={'use_truth': ParameterValue(
-            PythonExpression(["'true' if '", backend, "' == 'mujoco' else 'false'"]),
-            value_type=bool)}),
     ])
+
+
+def _geometry_nodes(node, backend):
+    """rack_detector and the orchestrator, with the scenario's nominal geometry in simulation."""
+    def make(context):
+        simulated = context.perform_substitution(backend) == 'mujoco'
+        geometry = {}
+        if simulated:
+            from ur5_driver_sim.scenario import load_scenario
+            from vial_insertion.system import scenario_geometry
+            geometry = scenario_geometry(load_scenario(
+                context.perform_substitution(LaunchConfiguration('scenario'))))
+        detector = dict(geometry.get('rack_detector', {}), camera_calibration_file=ParameterValue(
+            LaunchConfiguration('camera_calibration'), value_type=str))
+        # No /sim/truth on a real cell: trials are judged by the paper's placed test.
+        orchestrator = dict(geometry.get('orchestrator', {}), use_truth=simulated)
+        return [node('vial_perception', 'rack_detector', extra=detector),
+                node('vial_insertion', 'orchestrator', extra=orchestrator)]
+    return make

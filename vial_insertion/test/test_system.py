@@ -143,3 +143,32 @@ def test_node_parameters_are_parsed_per_node_and_a_bad_one_is_named():
                         ('rack_detector:threads', 'expects KEY=VALUE')):
         with pytest.raises(ValueError, match=match):
             parse_node_params([text])
+
+
+def test_the_simulated_cells_nodes_take_its_nominal_geometry_from_the_scenario():
+    # A camera tilted 15 degrees and a higher rack: the detector and the orchestrator are told
+    # (the campaign that released every vial beside the rack was told neither); the errors
+    # the scenario draws are never passed.
+    system = System(overrides={'camera.mount_rpy': '[0.0, 0.2618, 0.0]',
+                               'target_rack.height': '0.025',
+                               'errors.hand_eye_translation_std': '0.002'})
+    detector = system.command('rack_detector')
+    for value in ('camera_mount_rpy:=[0.0, 0.2618, 0.0]', 'camera_mount_xyz:=[0.0, -0.09, 0.04]',
+                  'tcp_offset_xyz:=[0.0, 0.0, 0.15]', 'rack_height:=0.025',
+                  'slot_diameter:=0.017', 'slot_pitch:=0.025'):
+        assert value in detector, (value, detector)
+    orchestrator = system.command('orchestrator')
+    assert 'rack.height:=0.025' in orchestrator
+    assert 'visual.camera_offset:=[0.0, -0.09, -0.11]' in orchestrator
+    assert not any('hand_eye' in v or 'errors' in v for v in detector + orchestrator)
+    # A parameter that says the same is taken; one that contradicts the scenario is refused.
+    agreeing = System(params={'rack_detector': {'rack_height': '0.020'}})
+    assert 'rack_height:=0.020' in agreeing.command('rack_detector')
+    with pytest.raises(ValueError, match='rack_detector:rack_height=0.03 contradicts the '
+                                         'scenario, which puts it at 0.02'):
+        System(params={'rack_detector': {'rack_height': '0.03'}})
+    with pytest.raises(ValueError, match='camera_mount_rpy=.* contradicts'):
+        System(overrides={'camera.mount_rpy': '[0.0, 0.2618, 0.0]'},
+               params={'rack_detector': {'camera_mount_rpy': '[0.0, 0.0, 0.0]'}})
+    # A real cell has no scenario: its parameter files are the description.
+    assert System(backend='urscript', robot_ip='127.0.0.1').geometry == {}

@@ -15,7 +15,14 @@ ROS 2 install). Started:
   is ever published, and the tracker would only report silent sensors;
 - ``force_monitor``, ``search_planner`` and ``orchestrator`` (vial_insertion).
 
-In simulation every node runs with ``use_sim_time`` (the bridge publishes ``/clock``).
+In simulation every node runs with ``use_sim_time`` (the bridge publishes ``/clock``), and the
+nodes take the cell's nominal geometry from the scenario the bridge runs
+(:func:`scenario_geometry`: the camera mount, the TCP offset, the rack's height, slot diameter
+and pitch, as ``-p`` values over their parameter files), never its ``errors.*``: a scenario
+that tilts the camera or changes the rack tells the detector and the orchestrator so. A
+``params`` value that contradicts the scenario is refused before anything starts (change the
+scenario instead). The detector's mount is replaced by a ``camera_calibration_file`` when one
+is given.
 
 ``System.start`` refuses to start when another graph of the cell is already up on this ROS
 domain (two bridges would publish two ``/clock`` streams and answer the same services), then
@@ -51,6 +58,7 @@ import tempfile
 import time
 
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
+import yaml
 from ament_index_python.packages import PackageNotFoundError
 from vial_common import dds
 
@@ -100,6 +108,46 @@ def ros_value(value):
     if isinstance(value, str):
         return value
     return json.dumps(value)   # JSON is YAML: true/false, numbers, [lists]
+
+
+def scenario_geometry(scenario):
+    """Return the nominal cell geometry of a scenario dict as node parameters, by node.
+
+    What the robot is told of the cell, from the scenario's nominal values (never its
+    ``errors.*``): the camera mount (tool0 -> optical frame), the TCP offset (tool0 -> TCP,
+    axes those of tool0), the target rack's height, slot diameter and pitch, and the
+    orchestrator's camera offset (the optical centre in the TCP frame, which aims the
+    close-up).
+    """
+    cam, rack = scenario['camera'], scenario['target_rack']
+    mount = [float(v) for v in cam['mount_xyz']]
+    tcp = [float(v) for v in scenario['robot']['tcp_offset']]
+    return {
+        'rack_detector': {
+            'camera_mount_xyz': mount, 'camera_mount_rpy': [float(v) for v in cam['mount_rpy']],
+            'tcp_offset_xyz': tcp, 'tcp_offset_rpy': [0.0, 0.0, 0.0],
+            'rack_height': float(rack['height']), 'slot_diameter': float(rack['slot_diameter']),
+            'slot_pitch': float(rack['pitch'])},
+        'orchestrator': {
+            'rack.height': float(rack['height']),
+            'visual.camera_offset': [round(m - t, 9) for m, t in zip(mount, tcp)]},
+    }
+
+
+def _same_value(text_or_value, value):
+    """True when a --param value (text, parsed as YAML like the node does) equals ``value``."""
+    given = text_or_value
+    if isinstance(given, str):
+        try:
+            given = yaml.safe_load(given)
+        except yaml.YAMLError:
+            return False
+    try:
+        return bool(abs(float(given) - float(value)) <= 1e-9) if not isinstance(value, list) \
+            else len(given) == len(value) and all(
+                abs(float(g) - float(v)) <= 1e-9 for g, v in zip(given, value))
+    except (TypeError, ValueError):
+        return False
 
 
 def parse_assignment(text, what='--set'):
@@ -212,6 +260,7 @@ class System:
             raise ValueError('robot_ip is for the urscript backend; the mujoco backend '
                              'simulates the cell')
         self.robot_ip = robot_ip
+        self.geometry = self._scenario_geometry() if backend == 'mujoco' else {}
         self.real_time_factor = real_time_factor
         self.use_sim_time = backend == 'mujoco' if use_sim_time is None else bool(use_sim_time)
         self.discovery_wait = float(discovery_wait)
@@ -225,6 +274,29 @@ class System:
         self._status = status or (lambda message: None)
         self._started = False
         self._stopped = None    # {node name: exit code} once stopped
+
+    def _scenario_geometry(self):
+        """The scenario's nominal geometry by node; ValueError on a param contradicting it.
+
+        A scenario that does not load is left to the bridge, which names the key at start
+        (SystemStartError with its log): the geometry is then not passed to anyone.
+        """
+        from ur5_driver_sim.scenario import load_scenario, ScenarioError
+        try:
+            scenario = load_scenario(_absolute_scenario(self.scenario), self.overrides)
+        except ScenarioError:
+            return {}
+        geometry = scenario_geometry(scenario)
+        for node, values in geometry.items():
+            for key, value in values.items():
+                given = self.params.get(node, {}).get(key)
+                if given is not None and not _same_value(given, value):
+                    raise ValueError(
+                        f'{node}:{key}={given} contradicts the scenario, which puts it at '
+                        f'{ros_value(value)}: in the simulated cell the nodes take the nominal '
+                        'geometry from the scenario the bridge runs (change the scenario with '
+                        '--set, or give the detector a camera_calibration_file)')
+        return geometry
 
     # What is started ---------------------------------------------------------------------
 
@@ -276,6 +348,7 @@ class System:
             # on the simulated cell (its header says when and how well).
             values['calibration_file'] = str(pathlib.Path(share) / 'config' /
                                              SIM_TACTILE_CALIBRATION)
+        values.update(self.geometry.get(name, {}))
         values.update(self.params.get(name, {}))
         cmd = [str(executable), '--ros-args', '--params-file', str(params_file)]
         for key, value in values.items():
