@@ -969,3 +969,16 @@ def test_math_sanity_of_the_default_heights():
     assert CONFIG.approach_z - V_H - R_Z > VIAL_LENGTH - SLOT_DEPTH
     assert -SLOT_DEPTH < CONFIG.descent_z - V_H - R_Z < -CONFIG.placed_margin
     assert math.isclose(CONFIG.safety_z, R_Z / 2)
+
+
+def test_a_vial_released_where_no_rack_is_is_named_so_not_rim():
+    # A camera believed where it is not (a tilted mount the detector was not told of) aims
+    # 80 mm beside the rack: the blind descent releases over the bench.
+    cell = FakeCell(detection_error=(0.08, 0.0), refine_error=(0.08, 0.0))
+    outcome = run(cell, 'visual')
+    assert outcome.released and cell.vial_state == workflow.VIAL_FALLEN
+    assert not outcome.success and outcome.failure_reason == workflow.FAILURE_MISSED_RACK
+    assert 'released where no rack is (' in outcome.message
+    assert 'mm from the nearest slot centre' in outcome.message
+    # Released on the rim the reason stays 'rim'.
+    assert run(FakeCell(refine_error=(0.003, 0.0)), 'visual').failure_reason == 'rim'

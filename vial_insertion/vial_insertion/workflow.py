@@ -132,6 +132,7 @@ FAILURE_TIMEOUT = 'timeout'
 FAILURE_SAFETY_STOP = 'safety_stop'
 FAILURE_CANCELED = 'canceled'
 FAILURE_ERROR = 'error'
+FAILURE_MISSED_RACK = 'missed_rack'
 
 # Vial states of the simulation's truth (vial_msgs/msg/SceneTruth VIAL_*: the index is the
 # message's value).
@@ -1378,6 +1379,10 @@ class InsertContext:
         if state == VIAL_IN_SLOT:
             return False, FAILURE_WRONG_SLOT, (f'inside slot {slot} at the release, not the '
                                                f'targeted slot {self.target_slot}; {after}')
+        if state == VIAL_IN_GRASP and slot < 0 and settled.vial_state == VIAL_FALLEN:
+            return False, FAILURE_MISSED_RACK, (
+                f'released where no rack is{self._nearest_slot_note(held)}: over no slot at '
+                'the release, on the bench after it')
         if state == VIAL_PARTIAL:
             before = 'jammed part way into a slot at the release'
         elif state in (VIAL_IN_GRASP, VIAL_ON_RACK):
@@ -1388,6 +1393,14 @@ class InsertContext:
             after = (f'{after} after it was let go (slid in: no success, the paper counts a '
                      'vial fully inside before the release)')
         return False, FAILURE_RIM, f'{before}; {after}'
+
+    def _nearest_slot_note(self, truth):
+        """' (N mm from the nearest slot centre)' of the release position, or ''."""
+        if self.release_position is None or not truth.slot_centres:
+            return ''
+        centres = np.asarray(truth.slot_centres, dtype=float)[:, :2]
+        d = np.min(np.hypot(*(centres - self.release_position[:2]).T))
+        return f' ({1000 * d:.0f} mm from the nearest slot centre)'
 
     def _settled_verdict(self, truth):
         """Return (success, failure reason, message) from the truth after the retreat."""

@@ -20,6 +20,7 @@ string FAILURE_TIMEOUT = "timeout"                # a step did not finish in tim
 string FAILURE_SAFETY_STOP = "safety_stop"        # GRIP_z fell below r_z / 2
 string FAILURE_CANCELED = "canceled"              # the goal was cancelled
 string FAILURE_ERROR = "error"                    # a service or the arm refused a step
+string FAILURE_MISSED_RACK = "missed_rack"        # released where no rack is (no slot under it)
 string failure_reason                  # one of FAILURE_* ("" on success)
 string message                         # human-readable detail
 
