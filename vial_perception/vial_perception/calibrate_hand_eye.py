@@ -393,11 +393,12 @@ def main(argv=None):
                              max_scatter_mm=args.max_scatter_mm,
                              max_scatter_deg=args.max_scatter_deg)
     import rclpy
-    from rclpy.executors import MultiThreadedExecutor
+    from vial_common.executors import QueueAwareExecutor
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('vial_calibrate_hand_eye', context=context)
-    executor = MultiThreadedExecutor(num_threads=3, context=context)
+    # The stock MultiThreadedExecutor can leave a callback queued for seconds (executors.py).
+    executor = QueueAwareExecutor(num_threads=3, context=context)
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
@@ -438,6 +439,7 @@ def main(argv=None):
         return 1
     finally:
         executor.shutdown(timeout_sec=5)
+        spinner.join(timeout=5)
         node.destroy_node()
         context.try_shutdown()
 

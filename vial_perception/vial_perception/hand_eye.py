@@ -135,16 +135,20 @@ class BoardSpec:
                          self.squares[1] * self.square_length / 2.0, 0.0])
 
 
-def load_board(path):
-    """Read a board file (YAML: squares, square_length, marker_length, dictionary)."""
+def _read_yaml(path, what):
+    """The YAML document of a file; CalibrationFileError naming ``what`` and the fault."""
     try:
         with open(path, encoding='utf-8') as stream:
-            data = yaml.safe_load(stream)
+            return yaml.safe_load(stream)
     except OSError as e:
-        raise CalibrationFileError(f'board file {path}: {e.strerror}') from None
+        raise CalibrationFileError(f'{what} {path}: {e.strerror}') from None
     except yaml.YAMLError as e:
-        raise CalibrationFileError(f'board file {path} is not valid YAML: {e}') from None
-    return BoardSpec.from_mapping(data, f'board file {path}')
+        raise CalibrationFileError(f'{what} {path} is not valid YAML: {e}') from None
+
+
+def load_board(path):
+    """Read a board file (YAML: squares, square_length, marker_length, dictionary)."""
+    return BoardSpec.from_mapping(_read_yaml(path, 'board file'), f'board file {path}')
 
 
 # --- camera -------------------------------------------------------------------------------
@@ -632,14 +636,7 @@ def load_calibration(path, intrinsics=None, tolerance_px=0.5):
             non-finite value, or another camera; the message names the file and the fault.
 
     """
-    try:
-        with open(path, encoding='utf-8') as stream:
-            data = yaml.safe_load(stream)
-    except OSError as e:
-        raise CalibrationFileError(f'hand-eye calibration {path}: {e.strerror}') from None
-    except yaml.YAMLError as e:
-        raise CalibrationFileError(f'hand-eye calibration {path} is not valid YAML: {e}') \
-            from None
+    data = _read_yaml(path, 'hand-eye calibration')
     if not isinstance(data, dict) or data.get('format') != FILE_FORMAT:
         raise CalibrationFileError(f'{path} is not a hand-eye calibration (format: '
                                    f'{FILE_FORMAT})')
