@@ -265,21 +265,16 @@ def _calibration(tmp_path, name, **camera):
     return hand_eye.write_calibration(tmp_path / name, X, intrinsics), X
 
 
-def test_a_calibration_file_that_cannot_be_read_stops_the_node_at_start(nodes, tmp_path):
-    bad = tmp_path / 'hand_eye.yaml'
-    bad.write_text('format: vial_perception/hand_eye_calibration\nversion: 1\nmount_xyz: [\n')
-    proc = nodes.start('vial_perception', 'rack_detector',
-                       params={'camera_calibration_file': str(bad)})
-    assert proc.wait(60) != 0
-    assert f'camera_calibration_file: hand-eye calibration {bad} is not valid YAML' in \
-        nodes.output(proc)
-
-
-def test_the_calibrated_mount_is_used_and_another_cameras_file_is_refused(
+def test_the_calibrated_mount_is_used_another_cameras_is_refused_a_bad_file_stops_the_node(
         ros_client, sensors, frames, nodes, tmp_path):
     fake, _ = sensors
     good, X = _calibration(tmp_path, 'good.yaml')
     other, _ = _calibration(tmp_path, 'other.yaml', width=1280, height=720)
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('format: vial_perception/hand_eye_calibration\nversion: 1\nmount_xyz: [\n')
+    # Started together: their imports (torch) overlap.
+    stopped = nodes.start('vial_perception', 'rack_detector', '-r', '__node:=detector_bad',
+                          params={'camera_calibration_file': str(bad)})
     clients = {}
     for name, path in (('good', good), ('other', other)):
         nodes.start('vial_perception', 'rack_detector', '-r', f'__node:=detector_{name}',
@@ -287,7 +282,12 @@ def test_the_calibrated_mount_is_used_and_another_cameras_file_is_refused(
                     params={'camera_calibration_file': str(path), 'image_timeout': 1.0,
                             'companion_timeout': 5.0, 'publish_debug_image': False})
         clients[name] = ros_client.node.create_client(DetectRack, f'/{name}/detect')
-        ros_client.wait_for_service(clients[name], timeout=60)
+    for client in clients.values():
+        ros_client.wait_for_service(client, timeout=60)
+    # A file that cannot be read stops the node at start, naming the file and the fault.
+    assert stopped.wait(60) != 0
+    assert f'camera_calibration_file: hand-eye calibration {bad} is not valid YAML' in \
+        nodes.output(stopped)
     fake.wait_matched()
     fake.warm_up()
     fake.start(frames['scene'])
