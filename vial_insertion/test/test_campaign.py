@@ -44,8 +44,11 @@ def counts(bag):
 
 
 def start(output, *extra):
+    # As fast as the host allows (real-time factor 0): what is recorded and resumed must not
+    # depend on the pace, and lockstep keeps the trials' outcomes (test_orchestrator.py).
     return Tool([VIAL_CAMPAIGN, '--modalities', 'visual', '--trials', '2', '--seed', '1000',
-                 '--output', output, '--no-progress', *extra], 'vial_campaign')
+                 '--output', output, '--no-progress', '--real-time-factor', '0', *extra],
+                'vial_campaign')
 
 
 def run_to_the_end(tool, timeout, first_line=None):
