@@ -69,6 +69,9 @@ orchestrator:
       camera_offset: [0.0, -0.09, -0.11]
       # nominal hand-eye: the optical centre in the TCP frame (tool0 -> camera [0, -0.09, 0.04]
       # minus tool0 -> TCP [0, 0, 0.15]), as rack_detector's camera_mount_xyz / tcp_offset_xyz
+      camera_rpy: [0.0, 0.0, 0.0]         # optical frame in the TCP frame, as camera_mount_rpy
+      # (R = Rz Ry Rx); a tilted camera is aimed so that its axis meets the target. In
+      # simulation vial_system sets both from the scenario's camera.mount_xyz / mount_rpy
     search:
       spacing: 0.0025                     # S, the paper's 2.5 mm
       strategy: envelope                  # the paper's; coarse_to_fine is beyond it

@@ -982,3 +982,24 @@ def test_a_vial_released_where_no_rack_is_is_named_so_not_rim():
     assert 'mm from the nearest slot centre' in outcome.message
     # Released on the rim the reason stays 'rim'.
     assert run(FakeCell(refine_error=(0.003, 0.0)), 'visual').failure_reason == 'rim'
+
+
+def test_a_tilted_camera_is_aimed_so_that_its_axis_meets_the_target():
+    target = (-0.48, -0.07)
+    # Looking along the tool axis: straight above the target, the old formula to the bit.
+    straight = CONFIG.close_up_tcp(target)
+    assert np.array_equal(straight, np.array([target[0], target[1], CONFIG.rack_height +
+                                              CONFIG.close_up_distance]) -
+                          CONFIG.grasp_rotation @ np.array(CONFIG.camera_offset))
+    tilted = dataclasses.replace(CONFIG, camera_rpy=(0.0, 0.2618, 0.0))
+    tcp = tilted.close_up_tcp(target)
+    R = tilted.grasp_rotation
+    camera = tcp + R @ np.array(tilted.camera_offset)
+    axis = R @ workflow.rpy_matrix(tilted.camera_rpy)[:, 2]
+    assert camera[2] == pytest.approx(tilted.rack_height + tilted.close_up_distance)
+    # The optical axis from the camera passes through the target on the rack top.
+    s = (tilted.rack_height - camera[2]) / axis[2]
+    assert camera + s * axis == pytest.approx([target[0], target[1], tilted.rack_height])
+    assert np.hypot(*(camera[:2] - target)) == pytest.approx(0.2 * math.tan(0.2618), rel=1e-6)
+    with pytest.raises(ValueError, match='looks less than 30 deg below the horizon'):
+        dataclasses.replace(CONFIG, camera_rpy=(0.0, 1.2, 0.0))

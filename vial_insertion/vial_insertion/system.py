@@ -116,8 +116,8 @@ def scenario_geometry(scenario):
     What the robot is told of the cell, from the scenario's nominal values (never its
     ``errors.*``): the camera mount (tool0 -> optical frame), the TCP offset (tool0 -> TCP,
     axes those of tool0), the target rack's height, slot diameter and pitch, and the
-    orchestrator's camera offset (the optical centre in the TCP frame, which aims the
-    close-up).
+    orchestrator's camera offset and rotation (the optical frame in the TCP frame, which aim
+    the close-up).
     """
     cam, rack = scenario['camera'], scenario['target_rack']
     mount = [float(v) for v in cam['mount_xyz']]
@@ -130,7 +130,8 @@ def scenario_geometry(scenario):
             'slot_pitch': float(rack['pitch'])},
         'orchestrator': {
             'rack.height': float(rack['height']),
-            'visual.camera_offset': [round(m - t, 9) for m, t in zip(mount, tcp)]},
+            'visual.camera_offset': [round(m - t, 9) for m, t in zip(mount, tcp)],
+            'visual.camera_rpy': [float(v) for v in cam['mount_rpy']]},
     }
 
 

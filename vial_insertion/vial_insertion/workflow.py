@@ -449,6 +449,15 @@ def _number(value, key):
     return value
 
 
+def rpy_matrix(rpy):
+    """Return the rotation ``Rz(yaw) Ry(pitch) Rx(roll)`` of ``rpy`` = (roll, pitch, yaw)."""
+    r, p, y = (float(v) for v in rpy)
+    Rx = np.array([[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]])
+    Ry = np.array([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]])
+    Rz = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])
+    return Rz @ Ry @ Rx
+
+
 def _vector(value, key, size):
     if isinstance(value, (str, bytes)) or not hasattr(value, '__len__') or \
             len(value) != size:
@@ -547,6 +556,7 @@ CONFIG_KEYS = {
     'tactile.search_spacing': ('tactile_search_spacing', _non_negative),
     'visual.close_up_distance': ('close_up_distance', _positive),
     'visual.camera_offset': ('camera_offset', lambda v, k: _vector(v, k, 3)),
+    'visual.camera_rpy': ('camera_rpy', lambda v, k: _vector(v, k, 3)),
     'search.spacing': ('search_spacing', _positive),
     'search.strategy': ('search_strategy', _strategy),
     'search.use_planner': ('search_use_planner', _boolean),
@@ -602,6 +612,9 @@ class TrialConfig:
             image (m).
         camera_offset: the camera's optical centre in the TCP frame (m), the nominal hand-eye
             calibration (tool0 -> camera minus tool0 -> TCP).
+        camera_rpy: the optical frame's roll, pitch, yaw in the TCP frame (rad, R = Rz Ry Rx,
+            as rack_detector's ``camera_mount_rpy``): 0 for a camera looking along the tool
+            axis; a tilted camera is aimed so that its optical axis meets the target.
         search_spacing, search_strategy: the search's ``S`` (m) and order (``search.STRATEGIES``).
         search_use_planner: ask ``CellPort.plan_search`` (the search_planner node) for the
             points instead of this process's ``SearchState``; the same points either way.
@@ -640,6 +653,7 @@ class TrialConfig:
     tactile_search_spacing: float = 0.00125
     close_up_distance: float = 0.20
     camera_offset: tuple = (0.0, -0.09, -0.11)
+    camera_rpy: tuple = (0.0, 0.0, 0.0)
     search_spacing: float = PAPER_SPACING
     search_strategy: str = 'envelope'
     search_use_planner: bool = False
@@ -743,12 +757,22 @@ class TrialConfig:
         """Return the TCP position that puts the camera ``close_up_distance`` above the target.
 
         The camera sits beside the gripper (``camera_offset``): the TCP goes where the camera's
-        optical centre is straight above the target, so the target is at the image centre,
-        where the refined detection looks for it.
+        optical axis meets the target, so the target is at the image centre, where the refined
+        detection looks for it. A camera looking along the tool axis (``camera_rpy`` 0) is
+        then straight above it; a tilted one sits ``close_up_distance`` above the rack top
+        and off to the side along its axis.
         """
-        camera = np.array([target_xy[0], target_xy[1],
-                           self.rack_height + self.close_up_distance])
-        return camera - self.grasp_rotation @ np.array(self.camera_offset)
+        offset = self.grasp_rotation @ np.array(self.camera_offset)
+        if not any(self.camera_rpy):
+            camera = np.array([target_xy[0], target_xy[1],
+                               self.rack_height + self.close_up_distance])
+            return camera - offset
+        axis = self.grasp_rotation @ rpy_matrix(self.camera_rpy)[:, 2]
+        if axis[2] > -0.5:
+            raise ValueError(f'visual.camera_rpy {list(self.camera_rpy)}: with the grasp\'s '
+                             'orientation the camera looks less than 30 deg below the horizon')
+        target = np.array([target_xy[0], target_xy[1], self.rack_height])
+        return target - (self.close_up_distance / -axis[2]) * axis - offset
 
     @classmethod
     def from_mapping(cls, mapping):
