@@ -43,3 +43,15 @@ def test_a_bad_ur_pose_is_refused():
         transforms.pose_from_ur_vector([0.0, 0.0, float('nan'), 0.0, 0.0, 0.0])
     with pytest.raises(ValueError):
         transforms.pose_from_ur_vector([0.0, 0.0, 0.0])
+
+
+def test_matrix_from_rpy_is_rz_ry_rx():
+    matrix_from_rpy = transforms.matrix_from_rpy
+    r, p, y = 0.3, -0.2, 1.1
+    c, s = math.cos, math.sin
+    Rx = np.array([[1, 0, 0], [0, c(r), -s(r)], [0, s(r), c(r)]])
+    Ry = np.array([[c(p), 0, s(p)], [0, 1, 0], [-s(p), 0, c(p)]])
+    Rz = np.array([[c(y), -s(y), 0], [s(y), c(y), 0], [0, 0, 1]])
+    assert np.allclose(matrix_from_rpy((r, p, y)), Rz @ Ry @ Rx, atol=1e-15)
+    with pytest.raises(ValueError):
+        matrix_from_rpy((0.0, float('nan'), 0.0))

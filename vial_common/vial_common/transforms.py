@@ -271,6 +271,20 @@ def matrix_from_rotation_vector(v):
     return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
 
 
+def matrix_from_rpy(rpy):
+    """Return the rotation ``Rz(yaw) Ry(pitch) Rx(roll)`` of ``rpy = (roll, pitch, yaw)`` [rad].
+
+    The URDF / REP-103 convention, that of the scenario's ``camera.mount_rpy`` and of
+    rack_detector's ``camera_mount_rpy``.
+    """
+    r, p, y = _as_finite_array(rpy, (3,), 'roll, pitch, yaw')
+    cr, sr, cp, sp, cy, sy = (math.cos(r), math.sin(r), math.cos(p), math.sin(p),
+                              math.cos(y), math.sin(y))
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
 def pose_from_ur_vector(pose):
     """4x4 transform of a UR pose ``[x, y, z, rx, ry, rz]`` (m, rotation vector in rad)."""
     pose = _as_finite_array(pose, (6,), 'UR pose')

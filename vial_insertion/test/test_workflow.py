@@ -995,7 +995,7 @@ def test_a_tilted_camera_is_aimed_so_that_its_axis_meets_the_target():
     tcp = tilted.close_up_tcp(target)
     R = tilted.grasp_rotation
     camera = tcp + R @ np.array(tilted.camera_offset)
-    axis = R @ workflow.rpy_matrix(tilted.camera_rpy)[:, 2]
+    axis = R @ workflow.matrix_from_rpy(tilted.camera_rpy)[:, 2]
     assert camera[2] == pytest.approx(tilted.rack_height + tilted.close_up_distance)
     # The optical axis from the camera passes through the target on the rack top.
     s = (tilted.rack_height - camera[2]) / axis[2]

@@ -97,6 +97,7 @@ import typing
 import numpy as np
 import yaml
 
+from vial_common.transforms import matrix_from_rpy
 from vial_insertion import placement
 from vial_insertion.search import PAPER_SPACING, SearchPoint, SearchState, STRATEGIES
 
@@ -449,15 +450,6 @@ def _number(value, key):
     return value
 
 
-def rpy_matrix(rpy):
-    """Return the rotation ``Rz(yaw) Ry(pitch) Rx(roll)`` of ``rpy`` = (roll, pitch, yaw)."""
-    r, p, y = (float(v) for v in rpy)
-    Rx = np.array([[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]])
-    Ry = np.array([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]])
-    Rz = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])
-    return Rz @ Ry @ Rx
-
-
 def _vector(value, key, size):
     if isinstance(value, (str, bytes)) or not hasattr(value, '__len__') or \
             len(value) != size:
@@ -767,7 +759,7 @@ class TrialConfig:
             camera = np.array([target_xy[0], target_xy[1],
                                self.rack_height + self.close_up_distance])
             return camera - offset
-        axis = self.grasp_rotation @ rpy_matrix(self.camera_rpy)[:, 2]
+        axis = self.grasp_rotation @ matrix_from_rpy(self.camera_rpy)[:, 2]
         if axis[2] > -0.5:
             raise ValueError(f'visual.camera_rpy {list(self.camera_rpy)}: with the grasp\'s '
                              'orientation the camera looks less than 30 deg below the horizon')
