@@ -11,14 +11,12 @@ never dies on a request.
 
 import math
 
-import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from geometry_msgs.msg import Point
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
-from vial_common.node_main import shutdown_quietly
+from vial_common.node_main import run_node
 from vial_msgs.srv import PlanSearch
 
 from vial_insertion.search import envelope_points, PAPER_SPACING, STRATEGIES
@@ -109,22 +107,14 @@ class SearchPlanner(Node):
 
 
 def main(args=None):
-    """Run the search planner until Ctrl-C."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = SearchPlanner()
-        except ValueError as e:
-            rclpy.logging.get_logger('search_planner').fatal(f'cannot start: {e}')
-            raise SystemExit(2)
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        shutdown_quietly()
+    """Run the search planner until Ctrl-C (vial_common.node_main, as every node of the stack).
+
+    It spun with ``rclpy.spin`` and caught only KeyboardInterrupt: a Ctrl-C that shut the
+    context down while the executor took a message raised RuntimeError from rclpy's binding
+    instead, and the node exited 1 after a clean stop (seen in a fresh clone's test_system
+    under load). run_node treats an exception after the shutdown as the shutdown.
+    """
+    run_node(SearchPlanner, 'search_planner', ValueError, num_threads=1, args=args)
 
 
 if __name__ == '__main__':
