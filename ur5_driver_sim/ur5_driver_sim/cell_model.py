@@ -38,7 +38,7 @@ import mujoco
 import numpy as np
 
 from ur5_driver_sim import kinematics
-from vial_common.transforms import quat_from_matrix
+from vial_common.transforms import matrix_from_rpy, quat_from_matrix
 
 # Names the cell and the tests look up in the compiled model.
 ARM_BODIES = ('shoulder_link', 'upper_arm_link', 'forearm_link', 'wrist_1_link',
@@ -253,14 +253,7 @@ def pickup_slot_offsets(scenario):
 
 def rpy_matrix(rpy):
     """Return the rotation Rz(yaw) Ry(pitch) Rx(roll) of ``rpy`` = (roll, pitch, yaw) [rad]."""
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = (math.cos(r), math.sin(r), math.cos(p), math.sin(p),
-                              math.cos(y), math.sin(y))
-    return np.array([
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ])
+    return matrix_from_rpy(rpy)
 
 
 def nominal_camera_extrinsic(scenario):

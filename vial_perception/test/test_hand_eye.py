@@ -309,3 +309,16 @@ def test_the_shipped_board_and_simulated_calibration_load():
 def test_rpy_from_matrix_inverts_rpy_matrix(rpy):
     R = geometry.rpy_matrix(*rpy)
     assert np.allclose(geometry.rpy_matrix(*geometry.rpy_from_matrix(R)), R, atol=1e-9)
+
+
+def test_the_tools_truth_lines_and_bad_messages_are_clear():
+    tools, views = views_of(planned_cameras(), noise_px=0.1, seed=1)
+    lines = tool.format_truth_errors(he.solve(tools, views, INTRINSICS), X_TRUE)
+    assert len(lines) >= 5 and all(' mm, ' in line for line in lines[1:])
+    from types import SimpleNamespace as Msg
+    image = Msg(encoding='mono16', width=4, height=2, step=8, data=bytes(16))
+    with pytest.raises(he.CalibrationError, match='/camera/color/image_raw: .*mono16'):
+        tool._grey(image)
+    pose = Msg(position=Msg(x=0.0, y=0.0, z=0.0), orientation=Msg(x=0.0, y=0.0, z=0.0, w=0.0))
+    with pytest.raises(he.CalibrationError, match='bad pose on /sim/truth camera_mount'):
+        tool._matrix(pose, '/sim/truth camera_mount')

@@ -151,11 +151,25 @@ def format_solution(solution):
     return lines
 
 
+def format_truth_errors(solution, X_true):
+    """Lines giving each closed form's mount error against a known true mount."""
+    lines = ['closed forms against the simulated truth (before refinement):']
+    for name, m in solution.methods.items():
+        if m.X is not None:
+            dt, dr = hand_eye.mount_error(m.X, X_true)
+            lines.append(f'  {name:10s} {1000 * dt:.3f} mm, {math.degrees(dr):.4f} deg')
+    return lines
+
+
 # --- ROS ------------------------------------------------------------------------------------
 
-def _matrix(pose):
+def _matrix(pose, what='/ur5/tcp_pose'):
+    """4x4 of a geometry_msgs/Pose; CalibrationError naming ``what`` for a bad quaternion."""
     p, q = pose.position, pose.orientation
-    return geometry.pose_matrix((p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
+    try:
+        return geometry.pose_matrix((p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
+    except ValueError as e:
+        raise hand_eye.CalibrationError(f'bad pose on {what}: {e}') from None
 
 
 def _ns(stamp):
@@ -299,8 +313,13 @@ class RosCell:
 
 
 def _grey(image):
+    """The grey image of a sensor_msgs/Image; CalibrationError for one that cannot be read."""
     from vial_perception import image_io
-    rgb = image_io.decode(image.encoding, image.width, image.height, image.step, image.data)
+    try:
+        rgb = image_io.decode(image.encoding, image.width, image.height, image.step,
+                              image.data)
+    except ValueError as e:
+        raise hand_eye.CalibrationError(f'/camera/color/image_raw: {e}') from None
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
 
 
@@ -424,7 +443,9 @@ def main(argv=None):
         if truth is None:
             log('no /sim/truth: the residuals above are the check')
             return 0
-        X_true = _matrix(truth.camera_mount)
+        X_true = _matrix(truth.camera_mount, '/sim/truth camera_mount')
+        for line in format_truth_errors(solution, X_true):
+            log(line)
         dt, dr = hand_eye.mount_error(solution.X, X_true)
         dn, drn = hand_eye.mount_error(nominal, X_true)
         ok = dt <= args.max_translation_error and math.degrees(dr) <= args.max_rotation_error

@@ -9,17 +9,12 @@ import math
 
 import numpy as np
 
+from vial_common.transforms import matrix_from_rpy
+
 
 def rpy_matrix(roll, pitch, yaw):
-    """Return the rotation ``Rz(yaw) Ry(pitch) Rx(roll)`` [rad]."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return np.array([
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ])
+    """Return the rotation ``Rz(yaw) Ry(pitch) Rx(roll)`` [rad] (vial_common.transforms)."""
+    return matrix_from_rpy((roll, pitch, yaw))
 
 
 def rpy_from_matrix(R):

@@ -266,10 +266,6 @@ def _rms(errors):
     return float(np.sqrt(np.mean(np.sum(errors ** 2, axis=1)))) if len(errors) else math.nan
 
 
-def _inv(T):
-    return geometry.invert(T)
-
-
 def solve_closed_form(tool_poses, board_poses, method='park'):
     """Return X = T_tool_cam from cv2.calibrateHandEye (``tool_poses``: A_i, ``board_poses``: C_i).
 
@@ -323,8 +319,8 @@ def rotation_angle(R):
 
 def reprojection_errors(X, B, tool_poses, views, intrinsics):
     """Return each view's (N, 2) image errors of the model ``C_i = X^-1 A_i^-1 B``."""
-    iX = _inv(X)
-    return [_project(v.object_points, iX @ _inv(A) @ B, intrinsics) - v.image_points
+    iX = geometry.invert(X)
+    return [_project(v.object_points, iX @ geometry.invert(A) @ B, intrinsics) - v.image_points
             for A, v in zip(tool_poses, views)]
 
 
@@ -521,7 +517,7 @@ def refusals(solution, limits=Limits()):
 
 def mount_error(X, X_true):
     """Return (translation error [m], rotation error [rad]) of X against the true mount."""
-    D = _inv(X_true) @ X
+    D = geometry.invert(X_true) @ X
     return float(np.linalg.norm(X[:3, 3] - X_true[:3, 3])), rotation_angle(D[:3, :3])
 
 
