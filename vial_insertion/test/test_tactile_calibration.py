@@ -153,6 +153,8 @@ def test_bad_offsets_and_a_missing_vial_are_clear_errors():
     with pytest.raises(ValueError, match='millimetres'):
         tc.parse_mm('1,two,3', '--offsets')
     assert tc.main(['--offsets', '0,15,3']) == 2
+    assert tc.main(['--real-time-factor', '-1']) == 2
+    assert tc.main(['--real-time-factor', 'nan']) == 2
 
 
 @pytest.mark.ros
@@ -165,7 +167,10 @@ def test_tactile_calibration_in_the_cell(tmp_path):
     from ament_index_python.packages import get_package_prefix
     exe = f"{get_package_prefix('vial_insertion')}/lib/vial_insertion/vial_calibrate_tactile"
     cal_file = tmp_path / 'digit_calibration.yaml'
-    run = subprocess.run([exe, '--file', str(cal_file), '--log-dir', str(tmp_path / 'logs')],
+    # Factor 0: the lockstep keeps the trackers' samples those of a paced run, only sooner
+    # (measured by hand: 97 s of wall time against 123 s at factor 1, both inside the bar).
+    run = subprocess.run([exe, '--file', str(cal_file), '--log-dir', str(tmp_path / 'logs'),
+                          '--real-time-factor', '0'],
                          capture_output=True, text=True, timeout=600)
     out = run.stdout + run.stderr
     assert run.returncode == 0, out

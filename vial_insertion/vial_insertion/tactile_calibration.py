@@ -307,6 +307,10 @@ def _parser():
     parser.add_argument('--no-system', action='store_true',
                         help='use the graph already up instead of bringing the DIGIT cell up')
     parser.add_argument('--log-dir', default=None, help="the nodes' log folder")
+    parser.add_argument('--real-time-factor', type=float, default=1.0,
+                        help='pace of the simulated cell brought up (0: as fast as the host '
+                             'allows; lockstep keeps the trackers\' samples the same; '
+                             'default: %(default)s)')
     return parser
 
 
@@ -318,6 +322,9 @@ def main(argv=None):
         verify = parse_mm(args.verify, '--verify')
         check_offsets(offsets, '--offsets')
         check_offsets(verify, '--verify')
+        if not args.real_time_factor >= 0.0 or not math.isfinite(args.real_time_factor):
+            raise ValueError(f'--real-time-factor must be >= 0 and finite, got '
+                             f'{args.real_time_factor}')
     except (ValueError, CalibrationError) as e:
         print(f'vial_calibrate_tactile: {e}', file=sys.stderr)
         return 2
@@ -332,7 +339,7 @@ def main(argv=None):
         pathlib.Path(args.file).expanduser().absolute())}}
     system = contextlib.nullcontext() if args.no_system else System(
         fingertips='digit', scenario=args.scenario, params=params, log_dir=args.log_dir,
-        real_time_factor=1.0)
+        real_time_factor=args.real_time_factor)
     try:
         with system:
             context = rclpy.Context()
