@@ -129,6 +129,131 @@ def test_shorter_buffer_stops_sooner():
     assert delays[1] == pytest.approx(16 * DT, abs=1e-9)
 
 
+# The 'cusum' rule (beyond the paper: issue 13's gentle contact), Page's CUSUM per axis and
+# sign in units of the noise (force_logic's docstring).
+
+
+def test_cusum_step_without_noise_is_reported_at_the_hand_computed_sample():
+    # No noise at rest: the measured sigma is 0, so the rule scales by the floor, 1 N here.
+    # The 10 N step on z adds 10 - 0.5 = 9.5 sigma a sample to the +z sum: 9.5, then 19 > 18,
+    # so the second step sample trips, one period after the step.
+    monitor = force_logic.ForceMonitorLogic(compare='cusum', cusum_sigma_floor=1.0)
+    t = _zeroed(monitor)
+    assert monitor.sigma == (1.0, 1.0, 1.0)
+    event = _step_trace(monitor, None, t, 2.0, 1.0)
+    assert event.reason == 'contact' and event.time == pytest.approx(2.0 + DT, abs=1e-9)
+    assert 'CUSUM +z reached 19.0 sigma' in event.detail
+    assert event.ratio == pytest.approx(10.0 / STATIC_NORM)
+    assert not monitor.armed
+    # A step the other way trips the -z sum the same way: the sign need not be known.
+    monitor = force_logic.ForceMonitorLogic(compare='cusum', cusum_sigma_floor=1.0)
+    t = _zeroed(monitor)
+    event, t_event = _feed(monitor, t, 1.0, offset=STATIC - STEP)
+    assert t_event == pytest.approx(t + DT) and 'CUSUM -z' in event.detail
+
+
+def test_cusum_false_alarm_run_length_is_siegmunds():
+    # The known answer of the statistic: with the static value exact and sigma the true 3.6 N,
+    # each sum sees N(0, 1) increments less the 0.5 drift. Siegmund's approximation for limit
+    # 4: b = 4 + 1.166, ARL = (exp(2 * 0.5 * b) - 2 * 0.5 * b - 1) / (2 * 0.5^2) = 338.1
+    # samples a sum; six sums (the +- pairs nearly exclusive) alarm every 338.1 / 6 = 56.3
+    # samples (57.7 measured over 60000 samples of another seed).
+    monitor = force_logic.ForceMonitorLogic(compare='cusum', cusum_limit=4.0)
+    t = _zeroed(monitor)
+    assert monitor.sigma == (NOISE, NOISE, NOISE)    # the floor: no noise at rest
+    rng = np.random.default_rng(2026)
+    samples = STATIC + rng.normal(0.0, NOISE, (30000, 3))
+    index0, runs, start = int(round(t * RATE)), [], 0
+    for i, f in enumerate(samples):
+        if monitor.add_sample((index0 + i) / RATE, f) is not None:
+            runs.append(i + 1 - start)
+            start = i + 1
+            monitor.arm()
+    b = 4.0 + 1.166
+    expected = (math.exp(b) - b - 1.0) / 0.5 / 6
+    assert expected == pytest.approx(56.35, abs=0.01)
+    assert len(runs) > 400 and np.mean(runs) == pytest.approx(expected, rel=0.15)
+
+
+def test_cusum_and_fifo_mean_raise_no_false_contact_over_forty_noisy_descents():
+    # The reference noise, the FIFO zeroed on noisy samples before each 5 s descent, as in a
+    # trial: the paper's rule and the CUSUM at its defaults both stay silent (200 s armed).
+    for compare in ('fifo_mean', 'cusum'):
+        rng = np.random.default_rng(4242)
+        monitor = force_logic.ForceMonitorLogic(compare=compare)
+        t = 0.0
+        for _ in range(40):
+            monitor.reset()
+            t = _zeroed_from(monitor, rng, t)
+            event, t = _feed(monitor, t, 5.0, rng)
+            assert event is None, (compare, event)
+        if compare == 'cusum':
+            assert min(monitor.sigma) >= NOISE and max(monitor.cusum) < 18.0
+
+
+def _zeroed_from(monitor, rng, t0):
+    """Hold the arm at rest from ``t0`` for a second and a sample; zero, arm, return the time."""
+    event, t = _feed(monitor, t0, 1.0 + DT, rng)
+    assert event is None
+    monitor.zero()
+    monitor.arm()
+    return t
+
+
+def test_cusum_reacts_to_a_step_in_a_fraction_of_the_fifo_mean_delay():
+    # 10 N on z at the reference noise: Siegmund's approximation gives 8.3 samples (66 ms) for
+    # the +z sum (d = 10 / 3.6 - 0.5 = 2.28 sigma a sample); measured 57 ms over these seeds,
+    # against 0.25 s for the paper's FIFO mean on the same traces.
+    cusum_delays, fifo_delays = [], []
+    for seed in range(20):
+        for compare, delays in (('cusum', cusum_delays), ('fifo_mean', fifo_delays)):
+            rng = np.random.default_rng(seed)
+            monitor = force_logic.ForceMonitorLogic(compare=compare)
+            t = _zeroed(monitor, rng)
+            event = _step_trace(monitor, rng, t, 3.0, 1.0)
+            assert event is not None and event.reason == 'contact'
+            delays.append(event.time - 3.0)
+    assert all(c < f for c, f in zip(cusum_delays, fifo_delays))
+    assert max(cusum_delays) <= 0.1
+    assert np.mean(cusum_delays) == pytest.approx(0.066, abs=0.015)
+    assert np.mean(fifo_delays) == pytest.approx(FIFO_MEAN_DELAY, abs=MEAN_OF_20_TOL)
+
+
+def test_cusum_tolerates_the_offset_drift_of_a_descent_and_needs_no_large_static():
+    # The CB3's offset follows the pose, so it drifts while the arm descends (about 0.2 N over
+    # a 5 cm descent in the simulated cell); 1 N over 3 s stays within the 0.5 sigma drift.
+    # The rule is absolute: a 2 N static value, which the 20 % rule refuses, arms.
+    small = np.array([0.0, 1.2, 1.6])
+    for seed in range(10):
+        rng = np.random.default_rng(100 + seed)
+        monitor = force_logic.ForceMonitorLogic(compare='cusum')
+        _, t = _feed(monitor, 0.0, 1.0 + DT, rng, offset=small)
+        monitor.zero()
+        monitor.arm()
+        index0 = int(round(t * RATE))
+        for i in range(int(3 * RATE)):
+            drift = np.array([0.0, 0.0, i / (3 * RATE)])
+            f = small + drift + rng.normal(0.0, NOISE, 3)
+            assert monitor.add_sample((index0 + i) / RATE, f) is None, seed
+    with pytest.raises(force_logic.RefusedError, match='min_static_norm'):
+        monitor = force_logic.ForceMonitorLogic()
+        _feed(monitor, 0.0, 1.0 + DT, offset=small)
+        monitor.zero()
+        monitor.arm()
+
+
+def test_stop_rule_says_what_is_compared():
+    monitor = force_logic.ForceMonitorLogic()
+    assert monitor.stop_rule() == 'fifo_mean beyond 20% of |static|'
+    _zeroed(monitor)
+    assert monitor.stop_rule() == '2.60 N of deviation of the fifo_mean (20% of |static|)'
+    monitor = force_logic.ForceMonitorLogic(compare='cusum')
+    assert 'sigma not yet measured' in monitor.stop_rule()
+    _zeroed(monitor)
+    assert monitor.stop_rule() == ('CUSUM of each axis of the deviation beyond 18 sigma '
+                                   '(drift 0.5 sigma; sigma 3.60, 3.60, 3.60 N)')
+
+
 def test_fifo_holds_one_second_of_samples():
     monitor = force_logic.ForceMonitorLogic()
     _feed(monitor, 0.0, 3.0)
@@ -272,6 +397,8 @@ def test_reset_starts_a_new_guarded_move():
     {'buffer_seconds': 0.0}, {'buffer_seconds': -1.0}, {'buffer_seconds': math.nan},
     {'ratio': 0.0}, {'ratio': math.inf}, {'silence_timeout': 0.0},
     {'min_static_norm': -1.0}, {'compare': 'median'}, {'ratio': 'x'},
+    {'cusum_drift': -0.1}, {'cusum_limit': 0.0}, {'cusum_limit': math.nan},
+    {'cusum_sigma_floor': 0.0},
 ])
 def test_bad_parameters_raise(kwargs):
     with pytest.raises(ValueError):

@@ -400,6 +400,29 @@ def test_noise_never_stops_and_a_step_stops_once(start_monitor):
     assert ns_of(last.header.stamp) == trigger and not bridge.heartbeats[-1].armed
 
 
+def test_cusum_rule_stops_a_step_within_a_few_samples(start_monitor):
+    # compare=cusum (beyond the paper): the 15 N step adds 15 / 3.6 - 0.5 = 3.7 sigma a sample
+    # to the +z sum, past its 18 sigma limit on about the 5th step sample (Siegmund: 5.1),
+    # where the paper's FIFO mean above needs about 22. The noise alone never stops it.
+    bridge = start_monitor(compare='cusum')
+    armed = bridge.armed_after()
+    assert 'stop on CUSUM of each axis of the deviation beyond 18 sigma' in armed.message, \
+        armed.message
+    bridge.feed(3.0)
+    assert bridge.stop_calls == 0 and bridge.contacts == [], 'stopped on 3 s of noise alone'
+    step_start = bridge.index
+    bridge.feed(0.5, offset=STATIC + STEP)
+    contact = bridge.wait_contact()
+    time.sleep(0.1)
+    assert bridge.stop_calls == 1 and len(bridge.contacts) == 1
+    assert contact.reason == ContactEvent.REASON_FORCE_DEVIATION and contact.stop_sent
+    assert 'CUSUM +z reached' in contact.message, contact.message
+    assert math.isnan(contact.threshold_ratio)
+    step_samples = ns_of(contact.header.stamp) // PERIOD_NS - step_start + 1
+    assert 2 <= step_samples <= 10, f'stopped after {step_samples} step samples'
+    _assert_acknowledged_after_stop(bridge, ns_of(contact.header.stamp))
+
+
 def test_nan_sample_stops_as_invalid(start_monitor):
     bridge = start_monitor()
     bridge.armed_after()

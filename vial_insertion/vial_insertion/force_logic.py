@@ -21,6 +21,22 @@ Decisions documented here:
 - ``compare='fifo_mean'`` (default, the paper) compares the FIFO mean; ``compare='sample'``
   (BEYOND THE PAPER) compares each raw sample, reacting at once to a step but exposed to the
   full sample noise, so the trade-off can be measured on the same traces.
+- ``compare='cusum'`` (BEYOND THE PAPER, issue 13's gentle contact) runs Page's cumulative
+  sum test (E. S. Page, "Continuous inspection schemes", Biometrika 41, 1954) on each axis of
+  the deviation, both signs, in units of that axis's noise: ``S = max(0, S + z - drift)`` for
+  ``z = +-(f_i - static_i) / sigma_i``, a contact when any of the six sums exceeds ``limit``.
+  ``sigma_i`` is the standard deviation ``zero()`` measured in the FIFO at rest, but never
+  below ``cusum_sigma_floor`` (default the CB3's 3.6 N): one second of samples estimates it
+  only to about 6 %, and the false-alarm rate is steep in it (a tenth too low takes the run
+  length below from 155 to about 6 hours), so the rule scales by the larger of the two. Per
+  axis and both signs because the sign convention of a controller's force estimate and the
+  direction a rim pushes the vial need not be known. With the defaults (drift 0.5, limit 18)
+  Siegmund's approximation of the run length (D. Siegmund, "Sequential Analysis", 1985,
+  ARL = (exp(-2 d b) + 2 d b - 1) / (2 d^2), d the mean increment, b = limit + 1.166) gives
+  about 7e7 samples between false alarms on white noise (155 hours armed at 125 Hz, six sums)
+  and a 10 N step seen at 3.6 N of noise in about 8 samples (66 ms), against 0.26 s for the
+  one-second FIFO mean on a 13 N static value. It is an absolute rule: ``arm()`` does not
+  need ``min_static_norm`` for it.
 - A static value whose norm is below ``min_static_norm`` makes the relative rule meaningless
   (its threshold sinks into the noise): ``arm()`` REFUSES with the reason, rather than
   flooring the threshold, so no guarded move runs on a silently altered stop rule.
@@ -37,7 +53,10 @@ import collections
 import dataclasses
 import math
 
-COMPARE_MODES = ('fifo_mean', 'sample')
+COMPARE_MODES = ('fifo_mean', 'sample', 'cusum')
+
+# The six sums of the 'cusum' rule, named for the log: axis and sign of the deviation.
+_CUSUM_NAMES = ('+x', '+y', '+z', '-x', '-y', '-z')
 
 # Slack (fraction of buffer_seconds) for float ties of sample times: t = i / 125 minus 1.0
 # need not equal (i - 125) / 125 to the last bit, and the window must not flicker between
@@ -120,7 +139,8 @@ class ForceMonitorLogic:
     """One-second-FIFO force monitor with the paper's 20 % rule (see the module docstring)."""
 
     def __init__(self, buffer_seconds=1.0, ratio=0.2, silence_timeout=0.1,
-                 min_static_norm=5.0, compare='fifo_mean'):
+                 min_static_norm=5.0, compare='fifo_mean', cusum_drift=0.5, cusum_limit=18.0,
+                 cusum_sigma_floor=3.6):
         """Validate the parameters and start reset.
 
         Args:
@@ -134,7 +154,12 @@ class ForceMonitorLogic:
                 deviations of a one-second mean of the CB3 estimate (3.6 N per axis) and
                 every descent would stop on noise. DESIGN: the static reading is "several
                 newtons".
-            compare: 'fifo_mean' (the paper) or 'sample' (beyond the paper).
+            compare: 'fifo_mean' (the paper), 'sample' or 'cusum' (beyond the paper).
+            cusum_drift: the 'cusum' rule's allowance per sample, in noise standard
+                deviations: half the smallest step (in sigma) it is tuned to find fastest.
+            cusum_limit: the 'cusum' rule's decision limit, in noise standard deviations.
+            cusum_sigma_floor: the least per-axis noise (N) the 'cusum' rule scales by; the
+                CB3's 3.6 N (UR forum, as the simulated cell's ``wrench.noise_std``).
 
         Raises:
             ValueError: on a non-finite or out-of-range parameter or an unknown ``compare``.
@@ -147,6 +172,9 @@ class ForceMonitorLogic:
         if compare not in COMPARE_MODES:
             raise ValueError(f'compare must be one of {COMPARE_MODES}, got {compare!r}')
         self.compare = compare
+        self.cusum_drift = _positive(cusum_drift, 'cusum_drift', allow_zero=True)
+        self.cusum_limit = _positive(cusum_limit, 'cusum_limit')
+        self.cusum_sigma_floor = _positive(cusum_sigma_floor, 'cusum_sigma_floor')
         self._fifo = collections.deque()
         self._last_t = None
         self.reset()
@@ -161,6 +189,8 @@ class ForceMonitorLogic:
         self._fill_start = None
         self._static = None
         self._static_norm = None
+        self._sigma = None
+        self._cusum = [0.0] * 6
         self._armed = False
         self._peak = 0.0
         # The last time is kept: time must not go backwards across a reset either.
@@ -238,6 +268,7 @@ class ForceMonitorLogic:
             math.sqrt(sum((s[1 + i] - mean[i]) ** 2 for s in self._fifo) / n) for i in range(3))
         self._static = mean
         self._static_norm = _norm(mean)
+        self._sigma = tuple(max(v, self.cusum_sigma_floor) for v in std)
         return StaticEstimate(
             value=mean, norm=self._static_norm, std=std, samples=n,
             span=self._fifo[-1][0] - self._fifo[0][0])
@@ -251,12 +282,36 @@ class ForceMonitorLogic:
         """
         if self._static is None:
             raise RefusedError('cannot arm: not zeroed (call zero() at rest first)')
-        if self._static_norm < self.min_static_norm or self._static_norm == 0.0:
+        if self.compare != 'cusum' and (
+                self._static_norm < self.min_static_norm or self._static_norm == 0.0):
             raise RefusedError(
                 f'cannot arm: |static| = {self._static_norm:.3f} N is below min_static_norm '
                 f'{self.min_static_norm:.3f} N, where a {self.ratio:.0%} rule is meaningless')
         self._armed = True
         self._peak = 0.0
+        self._cusum = [0.0] * 6
+
+    @property
+    def sigma(self):
+        """Return the per-axis noise (N) the 'cusum' rule scales by, None before ``zero()``."""
+        return self._sigma
+
+    @property
+    def cusum(self):
+        """Return the six sums of the 'cusum' rule (+x, +y, +z, -x, -y, -z), in sigma."""
+        return tuple(self._cusum)
+
+    def stop_rule(self):
+        """Return the stop rule in force once zeroed, in words, for logs and answers."""
+        if self.compare == 'cusum':
+            sigma = ('sigma not yet measured' if self._sigma is None else
+                     'sigma ' + ', '.join(f'{v:.2f}' for v in self._sigma) + ' N')
+            return (f'CUSUM of each axis of the deviation beyond {self.cusum_limit:g} sigma '
+                    f'(drift {self.cusum_drift:g} sigma; {sigma})')
+        if self._static_norm is None:
+            return f'{self.compare} beyond {self.ratio:.0%} of |static|'
+        return (f'{self.ratio * self._static_norm:.2f} N of deviation of the {self.compare} '
+                f'({self.ratio:.0%} of |static|)')
 
     def disarm(self):
         """Stop monitoring (the guarded move ended without an event)."""
@@ -299,6 +354,8 @@ class ForceMonitorLogic:
         deviation = _norm((f[0] - self._static[0], f[1] - self._static[1],
                            f[2] - self._static[2]))
         self._peak = max(self._peak, deviation)
+        if self.compare == 'cusum':
+            return self._cusum_check(t, f)
         compared = self.fifo_mean() if self.compare == 'fifo_mean' else f
         ratio = self._ratio(compared)
         if ratio > self.ratio:
@@ -330,6 +387,22 @@ class ForceMonitorLogic:
         return None
 
     # Internals -------------------------------------------------------------------------
+
+    def _cusum_check(self, t, f):
+        """Update the six sums with sample ``f``; a 'contact' event when one passes the limit."""
+        sums, static, sigma, drift = self._cusum, self._static, self._sigma, self.cusum_drift
+        for i in range(3):
+            z = (f[i] - static[i]) / sigma[i]
+            sums[i] = max(0.0, sums[i] + z - drift)
+            sums[3 + i] = max(0.0, sums[3 + i] - z - drift)
+        worst = max(range(6), key=sums.__getitem__)
+        if sums[worst] <= self.cusum_limit:
+            return None
+        return self._event(
+            'contact', t, f, self._ratio(f),
+            f'CUSUM {_CUSUM_NAMES[worst]} reached {sums[worst]:.1f} sigma (limit '
+            f'{self.cusum_limit:g}, sigma {sigma[worst % 3]:.2f} N); sample '
+            f'{_norm(tuple(a - b for a, b in zip(f, static))):.2f} N from static')
 
     def _push(self, t, f):
         """Append a valid sample and drop the ones older than the window."""

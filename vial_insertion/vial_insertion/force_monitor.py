@@ -1,5 +1,10 @@
 """force_monitor: the paper's one-second-FIFO force stop, wired to ROS 2.
 
+``compare`` picks the stop rule (``force_logic``): ``fifo_mean``, the paper's (default);
+``sample`` or ``cusum``, beyond the paper (``cusum``: Page's cumulative sum per axis of the
+deviation, issue 13's gentle contact; its event's ``threshold_ratio`` is NaN, there being no
+ratio rule, and its message names the sum that tripped).
+
 Every ``/ur5/wrench`` sample (stamped in simulated time under ``use_sim_time``) goes into
 ``force_logic.ForceMonitorLogic``. ``/force_monitor/arm`` (SetBool) zeroes on the FIFO taken at
 rest and arms, or disarms; ``/force_monitor/zero`` (Trigger) zeroes only. While armed, an event
@@ -124,7 +129,12 @@ PARAMETERS = {
     'wall_silence_timeout': (3.0, 'longest gap between wrench samples [s wall]; catches a '
                              'dead bridge, which also stops /clock', (0.0, 60.0)),
     'min_static_norm': (5.0, 'smallest |static| [N] that arming accepts; below it a relative '
-                        'rule sinks into the noise', (0.0, 1000.0)),
+                        'rule sinks into the noise (not used by compare=cusum)', (0.0, 1000.0)),
+    'cusum_drift': (0.5, "compare=cusum: allowance per sample [noise std]: half the step it "
+                    'finds fastest', (0.0, 100.0)),
+    'cusum_limit': (18.0, 'compare=cusum: decision limit [noise std]', (0.0, 1000.0)),
+    'cusum_sigma_floor': (3.6, 'compare=cusum: least per-axis noise [N] the sums scale by '
+                          "(the CB3's 3.6 N)", (0.0, 1000.0)),
     'stop_timeout': (1.0, 'longest wait for /ur5/stop to be available and to answer [s wall]',
                      (0.0, 10.0)),
 }
@@ -206,7 +216,7 @@ class ForceMonitor(Node):
         logic = self._logic
         self.get_logger().info(
             f'watching {self._sub.topic_name}: {logic.buffer_seconds:g} s FIFO, '
-            f'{logic.compare} stop beyond {logic.ratio:.0%} of |static|, silence after '
+            f'stop on {logic.stop_rule()}, silence after '
             f'{logic.silence_timeout:g} s of sample time or {self._wall_silence_timeout:g} s '
             'of wall time')
 
@@ -232,7 +242,9 @@ class ForceMonitor(Node):
         return ForceMonitorLogic(
             buffer_seconds=get('buffer_seconds').value, ratio=get('ratio').value,
             silence_timeout=get('silence_timeout').value,
-            min_static_norm=get('min_static_norm').value, compare=get('compare').value)
+            min_static_norm=get('min_static_norm').value, compare=get('compare').value,
+            cusum_drift=get('cusum_drift').value, cusum_limit=get('cusum_limit').value,
+            cusum_sigma_floor=get('cusum_sigma_floor').value)
 
     # Wrench samples --------------------------------------------------------------------
 
@@ -336,7 +348,7 @@ class ForceMonitor(Node):
         # fault, that of the FIFO mean, so the field still tells how loaded the vial was.
         msg.deviation_ratio = float(event.ratio if event.reason == 'contact'
                                     else _deviation_ratio(mean, logic.static))
-        msg.threshold_ratio = logic.ratio
+        msg.threshold_ratio = math.nan if logic.compare == 'cusum' else logic.ratio
         msg.peak_force = float(event.peak)
         msg.stop_sent = stop_sent
         self._pub_contact.publish(msg)
@@ -408,9 +420,7 @@ class ForceMonitor(Node):
             return self._refuse(response, 'arming', e.reason)
         logic = self._logic
         response.success = True
-        response.message = (
-            f'armed: {self._describe(estimate)}; stop beyond '
-            f'{logic.ratio * estimate.norm:.2f} N of deviation of the {logic.compare}')
+        response.message = f'armed: {self._describe(estimate)}; stop on {logic.stop_rule()}'
         self.get_logger().info(response.message)
         return response
 
