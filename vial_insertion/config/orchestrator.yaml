@@ -40,6 +40,10 @@ orchestrator:
       pick_acceleration: 0.5
       descent_speed: 0.02                 # insertion descents (DESIGN 5: rim seen in 20-40 ms)
       descent_acceleration: 0.5           # visual and tactile descents
+      slow_approach_clearance: 0.0
+      # BEYOND THE PAPER (0 = its one-speed descent): vial bottom above r_z where a guarded
+      # descent slows to slow_descent_speed (3 mm: three of the scenario's 1 mm rack-height std)
+      slow_descent_speed: 0.005
     gripper:
       force: 60.0                         # N; the scenario's default grip (DIGIT pads clamp it)
       release_width: 0.022

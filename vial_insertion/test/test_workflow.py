@@ -503,6 +503,10 @@ def test_yaml_round_trip_and_layouts(tmp_path):
     ('trial.max_attempts', 2.5),
     ('trial.timeout', -1.0),
     ('pickup.position', [-0.2, -0.4, 0.005]),         # below the safety height
+    ('motion.slow_approach_clearance', 0.035),        # the whole descent: not below approach
+    ('motion.slow_approach_clearance', -0.001),
+    ('motion.slow_descent_speed', 0.03),              # faster than the descent
+    ('motion.slow_descent_speed', 0.0),
 ])
 def test_a_bad_value_is_refused_naming_its_key(key, value):
     group, name = key.split('.')
@@ -592,6 +596,44 @@ def test_force_with_a_3_mm_error_hits_the_rim_searches_and_succeeds_later():
             assert lift['target'][2, 3] == pytest.approx(CONFIG.approach_z)
             assert not lift['guarded']
     assert outcome.peak_contact_force == pytest.approx(25.0)
+
+
+SLOW = dataclasses.replace(CONFIG, slow_approach_clearance=0.003, slow_descent_speed=0.005)
+
+
+@pytest.mark.parametrize('modality', ['force', 'tactile', 'force_tactile'])
+def test_a_slow_approach_descends_in_two_guarded_moves_counted_as_one_attempt(modality):
+    # Beyond the paper: down to 3 mm above r_z at the descent speed, the rest at 5 mm/s, the
+    # monitors armed through both; one attempt, one descent point, placed as before.
+    cell = FakeCell()
+    outcome = run(cell, modality, SLOW)
+    assert outcome.success and outcome.attempts == 1, outcome.message
+    guarded = [m for m in cell.moves if m['guarded']]
+    held = dataclasses.replace(SLOW, vial_grip_height=cell.v_h)
+    assert [m['target'][2, 3] for m in guarded] == pytest.approx(
+        [held.grip_z_for_clearance(0.003), held.descent_z])
+    assert [m['speed'] for m in guarded] == [SLOW.descent_speed, 0.005]
+    assert all(m['error'] == MOVE_OK for m in guarded)
+    assert outcome.release_position[2] == pytest.approx(held.descent_z)
+
+
+def test_a_slow_approach_meets_the_rim_at_the_slow_speed_and_searches_as_before():
+    # The 3 mm error of the test above: the same points, the same outcome; every rim stop came
+    # in a slow move, and a rack 4 mm higher than nominal is met in the fast one, which ends
+    # the descent there (no slow move after a stop).
+    paper = run(FakeCell(detection_error=(0.003, 0.0)), 'force')
+    cell = FakeCell(detection_error=(0.003, 0.0))
+    slow = run(cell, 'force', SLOW)
+    assert slow.success and slow.attempts == paper.attempts == 4
+    assert np.allclose(slow.descent_points, paper.descent_points)
+    stops = [m for m in cell.moves if m['error'] == MOVE_STOPPED]
+    assert len(stops) == 3 and all(m['speed'] == 0.005 for m in stops)
+    high = FakeCell(detection_error=(0.003, 0.0), rack_height_error=0.004)
+    outcome = run(high, 'force', dataclasses.replace(SLOW, max_attempts=2))
+    assert not outcome.success and outcome.attempts == 2
+    guarded = [m for m in high.moves if m['guarded']]
+    assert [m['speed'] for m in guarded] == [SLOW.descent_speed] * 2
+    assert all(m['error'] == MOVE_STOPPED for m in guarded)
 
 
 def test_the_search_can_come_from_the_planner_node_with_the_same_points():

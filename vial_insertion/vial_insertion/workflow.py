@@ -535,6 +535,8 @@ CONFIG_KEYS = {
     'motion.descent_speed': ('descent_speed', lambda v, k: _positive(v, k, MAX_SPEED)),
     'motion.descent_acceleration': ('descent_acceleration',
                                     lambda v, k: _positive(v, k, MAX_ACCELERATION)),
+    'motion.slow_approach_clearance': ('slow_approach_clearance', _non_negative),
+    'motion.slow_descent_speed': ('slow_descent_speed', lambda v, k: _positive(v, k, MAX_SPEED)),
     'gripper.force': ('grip_force', _grip_force),
     'gripper.release_width': ('release_width',
                               lambda v, k: _positive(v, k, MAX_GRIPPER_WIDTH)),
@@ -583,6 +585,12 @@ class TrialConfig:
         pick_speed, pick_acceleration: down to and up from the grasp.
         descent_speed, descent_acceleration: the insertion descents (the speed is the same for
             every modality, as in the paper).
+        slow_approach_clearance: BEYOND THE PAPER (0 = the paper's one-speed descent): vial
+            bottom above ``r_z`` where a guarded descent slows to ``slow_descent_speed`` for
+            the rest of its way (m). A rim met at 20 mm/s loads the vial by tens of newtons
+            within one 125 Hz wrench sample, faster than any stop rule can answer; met slower,
+            the load rises that much slower. It must cover the rack-height error.
+        slow_descent_speed: the guarded descents' speed below ``slow_approach_clearance``.
         force_descent_acceleration: the force method's lower descent acceleration.
         force_settle_time: rest before zeroing the force monitor (s); at least the monitor's
             FIFO length (one second in the paper), which this module cannot see.
@@ -634,6 +642,8 @@ class TrialConfig:
     pick_acceleration: float = 0.5
     descent_speed: float = 0.02
     descent_acceleration: float = 0.5
+    slow_approach_clearance: float = 0.0
+    slow_descent_speed: float = 0.005
     force_descent_acceleration: float = 0.1
     force_settle_time: float = 1.2
     grip_force: float = 60.0
@@ -666,6 +676,13 @@ class TrialConfig:
         if self.approach_clearance > self.transit_clearance:
             raise ValueError(f'heights.approach_clearance ({self.approach_clearance}) must not '
                              f'exceed heights.transit_clearance ({self.transit_clearance})')
+        if self.slow_approach_clearance >= self.approach_clearance:
+            raise ValueError(
+                f'motion.slow_approach_clearance ({self.slow_approach_clearance}) must be below '
+                f'heights.approach_clearance ({self.approach_clearance}), where descents start')
+        if self.slow_descent_speed > self.descent_speed:
+            raise ValueError(f'motion.slow_descent_speed ({self.slow_descent_speed}) must not '
+                             f'exceed motion.descent_speed ({self.descent_speed})')
         if self.release_width <= self.vial_diameter:
             raise ValueError(f'gripper.release_width ({self.release_width}) must exceed '
                              f'vial.diameter ({self.vial_diameter})')
@@ -1102,7 +1119,10 @@ class InsertContext:
 
         ``point`` is the intended vial position when it differs from the TCP's (an in-hand
         correction); it is what the search counts as tried. A stop or a jam is returned, not
-        aborted on: judging it is the modality's part.
+        aborted on: judging it is the modality's part. With ``slow_approach_clearance`` set, a
+        guarded descent is two guarded moves, the monitors armed through both: down to that
+        clearance at ``descent_speed`` and on at ``slow_descent_speed``; a stop in the first
+        ends the descent there.
         """
         if self.attempts >= self.max_attempts:
             self.abort(FAILURE_SEARCH_EXHAUSTED,
@@ -1128,8 +1148,19 @@ class InsertContext:
         self.check()
         self.attempts += 1
         self.descent_points.append(point)
-        outcome = self.move(self.pose(xy[0], xy[1], self.config.descent_z),
-                            self.config.descent_speed, acceleration,
+        c = self.config
+        speed = c.descent_speed
+        if guarded and c.slow_approach_clearance > 0.0:
+            outcome = self.move(
+                self.pose(xy[0], xy[1], c.grip_z_for_clearance(c.slow_approach_clearance)),
+                speed, acceleration, f'down to the slow approach (attempt {self.attempts})',
+                guarded=True, allow_early=True)
+            if outcome.error != MOVE_OK:
+                grip_z = float(np.asarray(outcome.final_pose)[2, 3])
+                return Descent(outcome=outcome, grip_z=grip_z, placed=c.placed(grip_z),
+                               point=point)
+            speed = c.slow_descent_speed
+        outcome = self.move(self.pose(xy[0], xy[1], c.descent_z), speed, acceleration,
                             f'down (attempt {self.attempts})', guarded=guarded,
                             allow_early=True)
         grip_z = float(np.asarray(outcome.final_pose)[2, 3])
