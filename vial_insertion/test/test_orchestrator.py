@@ -219,16 +219,20 @@ def test_bad_goals_busy_and_cancel(rubber_system, ros_client):
     check_against_truth(reply.result, cell.fresh_truth(ended + 0.5))
 
 
-def set_real_time_factor(ros_client, factor):
+def set_double(ros_client, node, name, number):
+    """Set the double parameter ``name`` of ``node`` live, asserting that it was taken."""
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
-    client = ros_client.node.create_client(SetParameters, '/ur5_bridge/set_parameters')
+    client = ros_client.node.create_client(SetParameters, f'/{node}/set_parameters')
     ros_client.wait_for_service(client)
-    value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(factor))
-    request = SetParameters.Request(parameters=[Parameter(name='real_time_factor',
-                                                          value=value)])
+    value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(number))
+    request = SetParameters.Request(parameters=[Parameter(name=name, value=value)])
     (answer,) = ros_client.call(client, request).results
     assert answer.successful, answer.reason
+
+
+def set_real_time_factor(ros_client, factor):
+    set_double(ros_client, 'ur5_bridge', 'real_time_factor', factor)
 
 
 # Force scene 1000: on the rim at the first descent, a search step, placed at the second.
@@ -254,3 +258,28 @@ def test_a_force_trials_outcome_does_not_change_with_the_real_time_factor(rubber
         set_real_time_factor(ros_client, 1.0)
     assert outcomes[0.0] == outcomes[1.0], outcomes
     assert outcomes[0.0][1] == 2, outcomes      # the scene still makes one search step
+
+
+def test_a_slow_approach_slows_the_last_millimetres_of_a_descent(rubber_system, ros_client):
+    # Beyond the paper (orchestrator motion.slow_approach_clearance, set live): scene SEED goes
+    # in at the first descent, meeting nothing. The paper's descent: 45 mm at 20 mm/s with the
+    # force method's 0.1 m/s^2, 0.2 s to speed up and 0.2 s to slow down (2 mm each), 2.45 s.
+    # With the last 3 mm above r_z and the 10 mm below at 5 mm/s: 32 mm as before (1.80 s),
+    # then 13 mm at 5 mm/s (0.05 s up and down, 2.65 s), 4.45 s: the trial 2.0 s longer
+    # (1.992 s measured, 2026-12-23).
+    cell = Cell(ros_client)
+    results = {}
+    try:
+        for clearance in (0.0, 0.003):
+            set_double(ros_client, 'orchestrator', 'motion.slow_approach_clearance', clearance)
+            cell.reset(SEED)
+            result = cell.result_of(cell.send('force', MAX_ATTEMPTS)).result.result
+            check_against_truth(result, cell.fresh_truth(_seconds(result.header.stamp) + 0.5))
+            results[clearance] = result
+    finally:
+        set_double(ros_client, 'orchestrator', 'motion.slow_approach_clearance', 0.0)
+    paper, slow = results[0.0], results[0.003]
+    assert paper.success and slow.success, (paper.message, slow.message)
+    assert paper.attempts == slow.attempts == 1
+    assert slow.runtime - paper.runtime == pytest.approx(2.0, abs=0.2), (
+        slow.runtime, paper.runtime)
