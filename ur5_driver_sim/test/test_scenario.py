@@ -206,3 +206,48 @@ def test_load_does_not_alias_override_values():
 
 def test_scenario_error_is_a_value_error():
     assert issubclass(ScenarioError, ValueError)
+
+
+# The hard scenario set (issue 13, item 5): each file is one documented change of the
+# reference, and nothing else; each builds a cell.
+HARD_SCENARIOS = {
+    'hard_tight_clearance': {'target_rack.slot_diameter': 0.016, 'target_rack.chamfer': 0.0005},
+    'hard_hand_eye_error': {'errors.hand_eye_translation_std': 0.0022,
+                            'errors.hand_eye_rotation_std': 0.0024},
+    'hard_crowded': {'target_rack.occupied_fraction': 0.9},
+    'hard_dense_pitch': {'target_rack.pitch': 0.021, 'target_rack.wall': 0.002},
+}
+
+
+@pytest.mark.parametrize('name', sorted(HARD_SCENARIOS))
+def test_each_hard_scenario_is_its_documented_change_of_the_reference(name):
+    from ur5_driver_sim.cell import Cell
+    reference, hard = flatten(load_scenario('reference')), flatten(load_scenario(name))
+    assert set(hard) == set(reference)
+    changed = {key: hard[key] for key in hard if hard[key] != reference[key]}
+    assert changed == HARD_SCENARIOS[name]
+    text = open(scenario_path(name), encoding='utf-8').read()
+    assert text.startswith('# Hard scenario (issue 13, item 5): the reference cell with')
+    truth = Cell(load_scenario(name), render=False).truth()
+    assert truth['pitch'] == hard['target_rack.pitch']
+    assert truth['slot_diameter'] == hard['target_rack.slot_diameter']
+
+
+def test_the_crowded_rack_leaves_few_slots_free():
+    from ur5_driver_sim.cell import Cell
+    cell = Cell(load_scenario('hard_crowded'), render=False)
+    free = []
+    for seed in range(3):
+        cell.reset(seed)
+        free.append(int(sum(not o for o in cell.truth()['slot_occupied'])))
+    assert free == [2, 2, 2]     # round(0.9 * 24) = 22 of the 24 slots filled (cell.py)
+
+
+def test_the_doubled_hand_eye_error_points_the_same_way_twice_as_far():
+    import numpy as np
+    from ur5_driver_sim.cell import Cell
+    reference = Cell(load_scenario('reference'), render=False).truth()
+    hard = Cell(load_scenario('hard_hand_eye_error'), render=False).truth()
+    assert np.allclose(hard['hand_eye_error'], 2.0 * np.asarray(reference['hand_eye_error']))
+    assert np.allclose(hard['hand_eye_rotation_error'],
+                       2.0 * np.asarray(reference['hand_eye_rotation_error']))
