@@ -13,4 +13,5 @@ force_monitor:
     cusum_drift: 0.5             # [noise std] cusum: allowance a sample (half the step found fastest)
     cusum_limit: 18.0            # [noise std] cusum: decision limit (about 155 h armed per false alarm)
     cusum_sigma_floor: 3.6       # [N] cusum: least per-axis noise the sums scale by (CB3: 3.6 N)
+    cusum_sigma_max: 10.0        # [N] cusum: arming refused above this noise at rest (CB3 precision)
     stop_timeout: 1.0            # [s wall] longest wait for /ur5/stop to answer

@@ -42,9 +42,9 @@ def _feed(monitor, t0, seconds, rng=None, offset=STATIC, noise=NOISE):
     return None, (index0 + n) / RATE
 
 
-def _zeroed(monitor, rng=None, seconds=1.0):
-    """Hold the arm at rest from t = 0 until the FIFO spans a second, then zero and arm."""
-    event, t = _feed(monitor, 0.0, seconds + DT, rng)
+def _zeroed(monitor, rng=None, seconds=1.0, t0=0.0):
+    """Hold the arm at rest from ``t0`` until the FIFO spans a second, then zero and arm."""
+    event, t = _feed(monitor, t0, seconds + DT, rng)
     assert event is None
     monitor.zero()
     monitor.arm()
@@ -157,7 +157,7 @@ def test_cusum_false_alarm_run_length_is_siegmunds():
     # each sum sees N(0, 1) increments less the 0.5 drift. Siegmund's approximation for limit
     # 4: b = 4 + 1.166, ARL = (exp(2 * 0.5 * b) - 2 * 0.5 * b - 1) / (2 * 0.5^2) = 338.1
     # samples a sum; six sums (the +- pairs nearly exclusive) alarm every 338.1 / 6 = 56.3
-    # samples (57.7 measured over 60000 samples of another seed).
+    # samples (61.6 measured over these 30000 samples, 57.7 over 60000 of another seed).
     monitor = force_logic.ForceMonitorLogic(compare='cusum', cusum_limit=4.0)
     t = _zeroed(monitor)
     assert monitor.sigma == (NOISE, NOISE, NOISE)    # the floor: no noise at rest
@@ -184,26 +184,17 @@ def test_cusum_and_fifo_mean_raise_no_false_contact_over_forty_noisy_descents():
         t = 0.0
         for _ in range(40):
             monitor.reset()
-            t = _zeroed_from(monitor, rng, t)
+            t = _zeroed(monitor, rng, t0=t)
             event, t = _feed(monitor, t, 5.0, rng)
             assert event is None, (compare, event)
         if compare == 'cusum':
             assert min(monitor.sigma) >= NOISE and max(monitor.cusum) < 18.0
 
 
-def _zeroed_from(monitor, rng, t0):
-    """Hold the arm at rest from ``t0`` for a second and a sample; zero, arm, return the time."""
-    event, t = _feed(monitor, t0, 1.0 + DT, rng)
-    assert event is None
-    monitor.zero()
-    monitor.arm()
-    return t
-
-
 def test_cusum_reacts_to_a_step_in_a_fraction_of_the_fifo_mean_delay():
     # 10 N on z at the reference noise: Siegmund's approximation gives 8.3 samples (66 ms) for
-    # the +z sum (d = 10 / 3.6 - 0.5 = 2.28 sigma a sample); measured 57 ms over these seeds,
-    # against 0.25 s for the paper's FIFO mean on the same traces.
+    # the +z sum (d = 10 / 3.6 - 0.5 = 2.28 sigma a sample); measured 59 ms (at most 80 ms)
+    # over these seeds, against 0.244 s for the paper's FIFO mean on the same traces.
     cusum_delays, fifo_delays = [], []
     for seed in range(20):
         for compare, delays in (('cusum', cusum_delays), ('fifo_mean', fifo_delays)):
@@ -235,11 +226,34 @@ def test_cusum_tolerates_the_offset_drift_of_a_descent_and_needs_no_large_static
             drift = np.array([0.0, 0.0, i / (3 * RATE)])
             f = small + drift + rng.normal(0.0, NOISE, 3)
             assert monitor.add_sample((index0 + i) / RATE, f) is None, seed
+    monitor = force_logic.ForceMonitorLogic()
+    _feed(monitor, 0.0, 1.0 + DT, offset=small)
+    monitor.zero()
     with pytest.raises(force_logic.RefusedError, match='min_static_norm'):
-        monitor = force_logic.ForceMonitorLogic()
-        _feed(monitor, 0.0, 1.0 + DT, offset=small)
-        monitor.zero()
         monitor.arm()
+
+
+def test_cusum_refuses_to_arm_on_a_sensor_noisier_than_its_limit():
+    # Its reach is in units of the noise: on a 15 N noisy sensor (above the CB3's 10 N
+    # precision, cusum_sigma_max) it would stop only on a far larger force, so it refuses,
+    # naming the measured noise; the paper's rule is not affected by the setting.
+    rng = np.random.default_rng(5)
+    monitor = force_logic.ForceMonitorLogic(compare='cusum')
+    _feed(monitor, 0.0, 1.0 + DT, rng, noise=15.0)
+    estimate = monitor.zero()
+    assert min(estimate.std) > 10.0
+    with pytest.raises(force_logic.RefusedError, match='above cusum_sigma_max 10.00 N'):
+        monitor.arm()
+    assert not monitor.armed
+    # Re-zeroed on the reference noise it arms.
+    monitor.reset()
+    _zeroed(monitor, rng, t0=2.0)
+    assert monitor.armed
+    paper = force_logic.ForceMonitorLogic()
+    _feed(paper, 0.0, 1.0 + DT, rng, noise=15.0)
+    paper.zero()
+    paper.arm()
+    assert paper.armed
 
 
 def test_stop_rule_says_what_is_compared():
@@ -398,7 +412,7 @@ def test_reset_starts_a_new_guarded_move():
     {'ratio': 0.0}, {'ratio': math.inf}, {'silence_timeout': 0.0},
     {'min_static_norm': -1.0}, {'compare': 'median'}, {'ratio': 'x'},
     {'cusum_drift': -0.1}, {'cusum_limit': 0.0}, {'cusum_limit': math.nan},
-    {'cusum_sigma_floor': 0.0},
+    {'cusum_sigma_floor': 0.0}, {'cusum_sigma_max': 3.0},   # below the 3.6 N floor
 ])
 def test_bad_parameters_raise(kwargs):
     with pytest.raises(ValueError):

@@ -36,7 +36,11 @@ Decisions documented here:
   about 7e7 samples between false alarms on white noise (155 hours armed at 125 Hz, six sums)
   and a 10 N step seen at 3.6 N of noise in about 8 samples (66 ms), against 0.26 s for the
   one-second FIFO mean on a 13 N static value. It is an absolute rule: ``arm()`` does not
-  need ``min_static_norm`` for it.
+  need ``min_static_norm`` for it. Its reach is in units of the noise, so a noisier sensor
+  makes it silently blunter (at 30 N of noise it would let a vial be pushed far harder than
+  the paper's rule): ``arm()`` REFUSES while the noise measured at rest exceeds
+  ``cusum_sigma_max`` on any axis (default 10 N, the CB3's force precision), as it refuses a
+  static value too small for the ratio rule.
 - A static value whose norm is below ``min_static_norm`` makes the relative rule meaningless
   (its threshold sinks into the noise): ``arm()`` REFUSES with the reason, rather than
   flooring the threshold, so no guarded move runs on a silently altered stop rule.
@@ -140,7 +144,7 @@ class ForceMonitorLogic:
 
     def __init__(self, buffer_seconds=1.0, ratio=0.2, silence_timeout=0.1,
                  min_static_norm=5.0, compare='fifo_mean', cusum_drift=0.5, cusum_limit=18.0,
-                 cusum_sigma_floor=3.6):
+                 cusum_sigma_floor=3.6, cusum_sigma_max=10.0):
         """Validate the parameters and start reset.
 
         Args:
@@ -160,6 +164,8 @@ class ForceMonitorLogic:
             cusum_limit: the 'cusum' rule's decision limit, in noise standard deviations.
             cusum_sigma_floor: the least per-axis noise (N) the 'cusum' rule scales by; the
                 CB3's 3.6 N (UR forum, as the simulated cell's ``wrench.noise_std``).
+            cusum_sigma_max: the most per-axis noise (N) at rest with which the 'cusum' rule
+                arms; the CB3's force precision, 10 N (same source, ``wrench.precision``).
 
         Raises:
             ValueError: on a non-finite or out-of-range parameter or an unknown ``compare``.
@@ -175,6 +181,10 @@ class ForceMonitorLogic:
         self.cusum_drift = _positive(cusum_drift, 'cusum_drift', allow_zero=True)
         self.cusum_limit = _positive(cusum_limit, 'cusum_limit')
         self.cusum_sigma_floor = _positive(cusum_sigma_floor, 'cusum_sigma_floor')
+        self.cusum_sigma_max = _positive(cusum_sigma_max, 'cusum_sigma_max')
+        if self.cusum_sigma_max < self.cusum_sigma_floor:
+            raise ValueError(f'cusum_sigma_max ({self.cusum_sigma_max}) must not be below '
+                             f'cusum_sigma_floor ({self.cusum_sigma_floor})')
         self._fifo = collections.deque()
         self._last_t = None
         self.reset()
@@ -282,6 +292,12 @@ class ForceMonitorLogic:
         """
         if self._static is None:
             raise RefusedError('cannot arm: not zeroed (call zero() at rest first)')
+        if self.compare == 'cusum' and max(self._sigma) > self.cusum_sigma_max:
+            raise RefusedError(
+                'cannot arm: the force noise at rest is ' +
+                ', '.join(f'{v:.2f}' for v in self._sigma) + ' N per axis, above '
+                f'cusum_sigma_max {self.cusum_sigma_max:.2f} N, where the CUSUM rule would '
+                'only stop on a far larger force')
         if self.compare != 'cusum' and (
                 self._static_norm < self.min_static_norm or self._static_norm == 0.0):
             raise RefusedError(

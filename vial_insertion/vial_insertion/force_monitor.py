@@ -135,6 +135,9 @@ PARAMETERS = {
     'cusum_limit': (18.0, 'compare=cusum: decision limit [noise std]', (0.0, 1000.0)),
     'cusum_sigma_floor': (3.6, 'compare=cusum: least per-axis noise [N] the sums scale by '
                           "(the CB3's 3.6 N)", (0.0, 1000.0)),
+    'cusum_sigma_max': (10.0, 'compare=cusum: arming is refused while the noise at rest '
+                        "exceeds this [N] on an axis (the CB3's 10 N force precision)",
+                        (0.0, 1000.0)),
     'stop_timeout': (1.0, 'longest wait for /ur5/stop to be available and to answer [s wall]',
                      (0.0, 10.0)),
 }
@@ -244,7 +247,8 @@ class ForceMonitor(Node):
             silence_timeout=get('silence_timeout').value,
             min_static_norm=get('min_static_norm').value, compare=get('compare').value,
             cusum_drift=get('cusum_drift').value, cusum_limit=get('cusum_limit').value,
-            cusum_sigma_floor=get('cusum_sigma_floor').value)
+            cusum_sigma_floor=get('cusum_sigma_floor').value,
+            cusum_sigma_max=get('cusum_sigma_max').value)
 
     # Wrench samples --------------------------------------------------------------------
 
