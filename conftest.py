@@ -67,9 +67,9 @@ SLOWEST_MODULES = (
 
 def pytest_collection_modifyitems(session, config, items):
     """Put the slowest modules first; the order within every module is kept."""
-    rank = {path: i for i, path in enumerate(SLOWEST_MODULES)}
-    items.sort(key=lambda item: rank.get(
-        pathlib.Path(item.path).resolve().relative_to(ROOT).as_posix(), len(rank)))
+    rank = {str(ROOT / path): i for i, path in enumerate(SLOWEST_MODULES)}
+    # A test file outside the repository (pytest given another path) keeps its place too.
+    items.sort(key=lambda item: rank.get(str(pathlib.Path(item.path).resolve()), len(rank)))
 
 
 def executable(package: str, name: str) -> pathlib.Path:
