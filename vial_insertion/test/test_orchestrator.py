@@ -17,6 +17,7 @@ import pytest
 from vial_common.action_client import SafeActionClient
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 
+from geometry_msgs.msg import PoseStamped
 from vial_msgs.action import InsertVial
 from vial_msgs.msg import SceneTruth, TrialResult
 from vial_msgs.srv import ResetScene, TriggerInsertion
@@ -260,26 +261,78 @@ def test_a_force_trials_outcome_does_not_change_with_the_real_time_factor(rubber
     assert outcomes[0.0][1] == 2, outcomes      # the scene still makes one search step
 
 
+class TcpTrace:
+    """Every /ur5/tcp_pose sample (simulated time, z) while recording."""
+
+    def __init__(self, node):
+        self._lock = threading.Lock()
+        self._samples = None
+        node.create_subscription(PoseStamped, '/ur5/tcp_pose', self._on_pose,
+                                 QoSProfile(depth=2000,
+                                            reliability=QoSReliabilityPolicy.RELIABLE))
+
+    def _on_pose(self, msg):
+        with self._lock:
+            if self._samples is not None:
+                self._samples.append((_seconds(msg.header.stamp), msg.pose.position.z))
+
+    def start(self):
+        with self._lock:
+            self._samples = []
+
+    def stop(self):
+        with self._lock:
+            samples, self._samples = self._samples, None
+        return np.array(sorted(samples))
+
+
+def descent_moving_time(samples, height):
+    """Seconds the TCP moved down over the last ``height`` m of the trial's last descent.
+
+    The descent is the trace's last valley (the vial's pick goes lower than an insertion).
+
+    Time at rest inside the descent (the orchestrator sending its next goal) does not count:
+    at a real-time factor of 1 it is the host's latency, not the motion's.
+    """
+    t, z = samples[:, 0], samples[:, 1]
+    # The last valley over 50 mm deep (the descent's 45 mm, then the approach before it): the
+    # lowest sample after the last one 50 mm above everything after it.
+    below = np.minimum.accumulate(z[::-1])[::-1]
+    start = int(np.flatnonzero(z > below + 0.05)[-1])
+    bottom = start + int(np.argmin(z[start:]))
+    top = int(np.flatnonzero(z[:bottom] >= z[bottom] + height)[-1])
+    step = np.diff(z[top:bottom + 1])
+    # 1 um per 8 ms sample: far below the slowest descent's 40 um, above the arm's jitter at rest.
+    return float(np.sum(np.diff(t[top:bottom + 1])[step < -1e-6]))
+
+
 def test_a_slow_approach_slows_the_last_millimetres_of_a_descent(rubber_system, ros_client):
     # Beyond the paper (orchestrator motion.slow_approach_clearance, set live): scene SEED goes
     # in at the first descent, meeting nothing. The paper's descent: 45 mm at 20 mm/s with the
     # force method's 0.1 m/s^2, 0.2 s to speed up and 0.2 s to slow down (2 mm each), 2.45 s.
     # With the last 3 mm above r_z and the 10 mm below at 5 mm/s: 32 mm as before (1.80 s),
-    # then 13 mm at 5 mm/s (0.05 s up and down, 2.65 s), 4.45 s: the trial 2.0 s longer
-    # (1.992 s measured, 2026-12-23).
+    # then 13 mm at 5 mm/s (0.05 s up and down, 2.65 s), 4.45 s: 2.0 s longer in motion.
+    # The trial's runtime is not compared: at factor 1 it also holds the host's latency
+    # between moves (1.80 s longer on a loaded CI host, 1.99 s on a quiet one).
     cell = Cell(ros_client)
-    results = {}
+    trace = TcpTrace(ros_client.node)
+    results, moving = {}, {}
     try:
         for clearance in (0.0, 0.003):
             set_double(ros_client, 'orchestrator', 'motion.slow_approach_clearance', clearance)
             cell.reset(SEED)
+            trace.start()
             result = cell.result_of(cell.send('force', MAX_ATTEMPTS)).result.result
+            samples = trace.stop()
             check_against_truth(result, cell.fresh_truth(_seconds(result.header.stamp) + 0.5))
             results[clearance] = result
+            # From 0.5 mm below the descent's start (its first 0.1 s, the same in both).
+            moving[clearance] = descent_moving_time(samples, 0.0445)
     finally:
         set_double(ros_client, 'orchestrator', 'motion.slow_approach_clearance', 0.0)
     paper, slow = results[0.0], results[0.003]
     assert paper.success and slow.success, (paper.message, slow.message)
     assert paper.attempts == slow.attempts == 1
-    assert slow.runtime - paper.runtime == pytest.approx(2.0, abs=0.2), (
-        slow.runtime, paper.runtime)
+    # Less the first 0.5 mm (0.1 s): 2.35 s, and 2.0 s more (2.344 and 4.344 s measured).
+    assert moving[0.0] == pytest.approx(2.35, abs=0.05), moving
+    assert moving[0.003] - moving[0.0] == pytest.approx(2.0, abs=0.05), moving
