@@ -80,6 +80,12 @@ orchestrator:
       spacing: 0.0025                     # S, the paper's 2.5 mm
       strategy: envelope                  # the paper's; coarse_to_fine is beyond it
       use_planner: false                  # true: ask /search_planner/plan (the same points)
+    aim:
+      learn_offset: false
+      # BEYOND THE PAPER (false = the paper): aim at the detection plus the offset learned from
+      # this modality's earlier trials: where the vial went in less where it was aimed
+      # (vial_insertion.aim_offset; the node's aim_offset_file, beside the hand-eye calibration
+      # by default; forgotten with /insertion/reset_aim_offset)
     trial:
       max_attempts: 25
       # descents a guarded method may make: the first plus the envelopes E = 1, 2 (8 + 16

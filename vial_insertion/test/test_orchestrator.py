@@ -156,8 +156,15 @@ def run_and_check(cell, modality, max_attempts=MAX_ATTEMPTS):
 
 
 @pytest.fixture(scope='module')
-def rubber_system(tmp_path_factory):
+def aim_file(tmp_path_factory):
+    """The rubber system's learned aim offset file (never the user's ~/.ros one)."""
+    return tmp_path_factory.mktemp('aim') / 'aim_offset.yaml'
+
+
+@pytest.fixture(scope='module')
+def rubber_system(tmp_path_factory, aim_file):
     system = System(fingertips='rubber', real_time_factor=1.0,
+                    params={'orchestrator': {'aim_offset_file': str(aim_file)}},
                     log_dir=tmp_path_factory.mktemp('rubber_system'))
     with system:
         yield system
@@ -222,11 +229,23 @@ def test_bad_goals_busy_and_cancel(rubber_system, ros_client):
 
 def set_double(ros_client, node, name, number):
     """Set the double parameter ``name`` of ``node`` live, asserting that it was taken."""
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+    _set(ros_client, node, name,
+         ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(number)))
+
+
+def set_bool(ros_client, node, name, flag):
+    """Set the bool parameter ``name`` of ``node`` live, asserting that it was taken."""
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+    _set(ros_client, node, name,
+         ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=bool(flag)))
+
+
+def _set(ros_client, node, name, value):
+    from rcl_interfaces.msg import Parameter
     from rcl_interfaces.srv import SetParameters
     client = ros_client.node.create_client(SetParameters, f'/{node}/set_parameters')
     ros_client.wait_for_service(client)
-    value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(number))
     request = SetParameters.Request(parameters=[Parameter(name=name, value=value)])
     (answer,) = ros_client.call(client, request).results
     assert answer.successful, answer.reason
@@ -336,3 +355,50 @@ def test_a_slow_approach_slows_the_last_millimetres_of_a_descent(rubber_system, 
     # Less the first 0.5 mm (0.1 s): 2.35 s, and 2.0 s more (2.344 and 4.344 s measured).
     assert moving[0.0] == pytest.approx(2.35, abs=0.05), moving
     assert moving[0.003] - moving[0.0] == pytest.approx(2.0, abs=0.05), moving
+
+
+def test_a_learned_offset_is_learned_from_a_search_aimed_with_next_and_reset(
+        rubber_system, ros_client, aim_file):
+    # Beyond the paper (aim.learn_offset, set live; /insertion/reset_aim_offset): scene
+    # FACTOR_SEED goes in at the second descent, one search step from the detection. Learned
+    # from it (one pseudo-sample of zero): half that step. The same scene again is aimed that
+    # much off the same detection. Run at factor 0: what is checked is the aim, not the pace.
+    import yaml
+    from std_srvs.srv import Trigger
+    cell = Cell(ros_client)
+    reset = ros_client.node.create_client(Trigger, '/insertion/reset_aim_offset')
+    ros_client.wait_for_service(reset)
+    answer = ros_client.call(reset, Trigger.Request())
+    assert answer.success and str(aim_file) in answer.message, answer.message
+    assert yaml.safe_load(aim_file.read_text())['offsets'] == {}
+    results = []
+    try:
+        set_real_time_factor(ros_client, 0.0)
+        set_bool(ros_client, 'orchestrator', 'aim.learn_offset', True)
+        for _ in range(2):
+            cell.reset(FACTOR_SEED)
+            result = cell.result_of(cell.send('force', MAX_ATTEMPTS)).result.result
+            check_against_truth(result, cell.fresh_truth(_seconds(result.header.stamp) + 0.5))
+            assert result.success, result.message
+            results.append(result)
+            if len(results) == 1:
+                learned = yaml.safe_load(aim_file.read_text())['offsets']['force']
+    finally:
+        set_bool(ros_client, 'orchestrator', 'aim.learn_offset', False)
+        set_real_time_factor(ros_client, 1.0)
+    first, second = results
+    assert first.attempts == 2, first.message
+    # The sample is the search point the vial went in at, less the aim: one lattice step
+    # (2.5 mm along an axis), where the TCP released it within the arm's tracking.
+    step = np.array([first.release_position.x - first.target.x,
+                     first.release_position.y - first.target.y])
+    assert learned['samples'] == 1
+    assert sorted(abs(v) for v in (learned['x'], learned['y'])) == pytest.approx(
+        [0.0, 0.00125], abs=1e-9)
+    assert (learned['x'], learned['y']) == pytest.approx(tuple(step / 2), abs=1e-4)
+    aimed = np.array([second.target.x - first.target.x, second.target.y - first.target.y])
+    # The same detection (within its pixel noise) plus the learned offset.
+    assert np.linalg.norm(aimed - (learned['x'], learned['y'])) < 0.0003, (aimed, learned)
+    assert yaml.safe_load(aim_file.read_text())['offsets']['force']['samples'] == 2
+    answer = ros_client.call(reset, Trigger.Request())
+    assert answer.success and yaml.safe_load(aim_file.read_text())['offsets'] == {}

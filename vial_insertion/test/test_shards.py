@@ -55,6 +55,7 @@ def test_a_shard_command_is_the_campaigns_with_its_slice_and_output(tmp_path):
     argv = ['--modalities', 'visual,force', '--trials', '30', '--shards', '4', '--job=2',
             '--output', str(tmp_path), '--resume', '--set', 'errors.repeatability=0.0',
             '--set', 'target_rack.rows=3', '--real-time-factor', '0', '--paper',
+            '--learn-offset',
             '--param', 'rack_detector:camera_calibration_file=/cell/hand_eye.yaml']
     args = campaign._parser().parse_args(argv)         # '--job' is argparse's abbreviation
     assert args.jobs == 2
@@ -63,13 +64,30 @@ def test_a_shard_command_is_the_campaigns_with_its_slice_and_output(tmp_path):
     # The shard parses to the same campaign, less the sharding of the whole, plus its slice.
     shard = campaign._parser().parse_args(command[3:])
     for name in ('modalities', 'trials', 'seed', 'scenario', 'set', 'params',
-                 'real_time_factor', 'runs_of', 'paper', 'record_images'):
+                 'real_time_factor', 'runs_of', 'paper', 'record_images', 'learn_offset'):
         assert getattr(shard, name) == getattr(args, name), name
     assert (shard.shard, shard.shards, shard.jobs, shard.resume, shard.no_progress) == \
         ('3/4', None, 1, False, True)
     assert shard.output == str(tmp_path / 'shard_3_of_4')
     again = campaign.shard_command(args, 1, 4, tmp_path / 'shard_1_of_4', resume=True)
     assert again[-1] == '--resume'
+
+
+def test_learn_offset_gives_the_orchestrator_a_file_of_the_campaigns_own(tmp_path):
+    identity = {'params': {'orchestrator': {'motion.descent_speed': '0.01'},
+                           'rack_detector': {'camera_calibration_file': '/cell/he.yaml'}},
+                'learn_offset': True}
+    params = campaign.node_params(identity, tmp_path / 'shard_1_of_2')
+    assert params == {
+        'orchestrator': {'motion.descent_speed': '0.01', 'aim.learn_offset': True,
+                         'aim_offset_file': str((tmp_path / 'shard_1_of_2').resolve()
+                                                / 'aim_offset.yaml')},
+        'rack_detector': {'camera_calibration_file': '/cell/he.yaml'}}
+    assert identity['params']['orchestrator'] == {'motion.descent_speed': '0.01'}   # a copy
+    assert campaign.node_params(dict(identity, learn_offset=False), tmp_path) == \
+        identity['params']
+    # A campaign.json written before the option resumes as one without it.
+    assert campaign.IDENTITY_DEFAULTS['learn_offset'] is False
 
 
 def _result(modality, seed):

@@ -1045,3 +1045,82 @@ def test_a_tilted_camera_is_aimed_so_that_its_axis_meets_the_target():
     assert np.hypot(*(camera[:2] - target)) == pytest.approx(0.2 * math.tan(0.2618), rel=1e-6)
     with pytest.raises(ValueError, match='looks less than 30 deg below the horizon'):
         dataclasses.replace(CONFIG, camera_rpy=(0.0, 1.2, 0.0))
+
+
+# The learned aim offset (beyond the paper) -------------------------------------------------
+
+LEARN = dataclasses.replace(CONFIG, learn_aim_offset=True)
+
+
+def test_an_offset_is_refused_unless_learning_is_on_and_must_be_two_finite_numbers():
+    cell = FakeCell()
+    with pytest.raises(ValueError, match='aim.learn_offset is false'):
+        workflow.run_trial(cell, CONFIG, 'force', 0, (0.001, 0.0))
+    for bad in ((0.001,), (float('nan'), 0.0), 'xy', None):
+        with pytest.raises(ValueError, match='aim_offset'):
+            workflow.run_trial(cell, LEARN, 'force', 0, bad)
+    assert cell.moves == [] and cell.feedbacks == []
+
+
+@pytest.mark.parametrize('modality', GUARDED)
+def test_a_guarded_trial_aims_and_searches_from_the_detection_plus_the_offset(modality):
+    # The detection is 3 mm off (+x); an offset of -3 mm puts the first descent on the slot.
+    cell = FakeCell(detection_error=(0.003, 0.0))
+    outcome = workflow.run_trial(cell, LEARN, modality, 0, (-0.003, 0.0))
+    assert cell.violations == []
+    assert outcome.success and outcome.first_time_success, outcome.message
+    detected = np.array(slot_xy(cell, 5)) + (0.003, 0.0)
+    assert outcome.aim_reference[:2] == pytest.approx(tuple(detected))
+    assert outcome.aim_offset == (-0.003, 0.0)
+    assert outcome.target[:2] == pytest.approx(slot_xy(cell, 5))
+    assert np.allclose(outcome.descent_points[0], slot_xy(cell, 5))
+    assert any('learned offset (-3.00, +0.00) mm' in m for _, _, m in cell.feedbacks)
+
+
+def test_a_wrong_offset_is_searched_around_as_the_detection_was():
+    # The same 3 mm error, made by the offset: the paper's envelope around the aimed point.
+    cell = FakeCell()
+    outcome = workflow.run_trial(cell, LEARN, 'force', 0, (0.003, 0.0))
+    assert cell.violations == []
+    r = np.array(slot_xy(cell, 5)) + (0.003, 0.0)
+    assert np.allclose(outcome.descent_points, [r, r + (S, 0.0), r + (0.0, S), r + (-S, 0.0)])
+    assert outcome.success and outcome.aim_reference[:2] == pytest.approx(slot_xy(cell, 5))
+
+
+def test_the_visual_baseline_adds_the_offset_to_its_close_up_target():
+    cell = FakeCell(refine_error=(0.0025, 0.0), refine_slot=5)
+    paper = run(FakeCell(refine_error=(0.0025, 0.0), refine_slot=5), 'visual')
+    assert not paper.success                      # 2.5 mm off: on the rim, not released
+    outcome = workflow.run_trial(cell, LEARN, 'visual', 0, (-0.0025, 0.0))
+    assert cell.violations == [] and outcome.success, outcome.message
+    refined = np.array(slot_xy(cell, 5)) + (0.0025, 0.0)
+    assert outcome.refined_target[:2] == pytest.approx(tuple(refined))
+    assert outcome.aim_reference == outcome.refined_target     # learned from the close-up's
+    assert np.allclose(outcome.descent_points, [slot_xy(cell, 5)])
+
+
+def test_learned_across_trials_the_offset_takes_out_a_fixed_detection_error():
+    # The same fixed 4 mm error (+x) in every trial, learned with the node's defaults (one
+    # pseudo-sample of zero). By hand: trial 1 aims 4 mm off and goes in at the envelope's
+    # (-1, 0), 1.5 mm off: sample -2.5 mm, offset -1.25 mm; trial 2 aims 2.75 mm off, in at
+    # 0.25 mm: sample -3.75, offset -1.25 + (-3.75 + 1.25) / 3 = -2.083; trial 3 aims 1.917 mm
+    # off (beyond the 1.75 mm capture), in at -0.583 mm: sample -4.583, offset -2.083 +
+    # (-4.583 + 2.083) / 4 = -2.708; trial 4 aims 1.29 mm off: in at the first descent, and
+    # its sample, the aim itself, keeps the offset.
+    from vial_insertion import aim_offset
+    learner = aim_offset.AimOffset()
+    attempts, offsets = [], []
+    for _ in range(5):
+        cell = FakeCell(detection_error=(0.004, 0.0))
+        outcome = workflow.run_trial(cell, LEARN, 'force', 0, learner.offset('force'))
+        assert outcome.success, outcome.message
+        accepted, message = aim_offset.learn(learner, outcome)
+        assert accepted, message
+        attempts.append(outcome.attempts)
+        offsets.append(1000 * learner.offset('force')[0])
+    assert attempts == [4, 4, 4, 1, 1]
+    assert offsets == pytest.approx([-1.25, -2.0833, -2.7083, -2.7083, -2.7083], abs=1e-3)
+    assert learner.offset('force')[1] == pytest.approx(0.0, abs=1e-12)
+    # The paper's method, on the same scenes, searches every time.
+    assert [run(FakeCell(detection_error=(0.004, 0.0)), 'force').attempts
+            for _ in range(2)] == [4, 4]

@@ -29,6 +29,11 @@ on each), into its own output; ``vial_evaluate`` given the shards' directories m
 of the whole campaign. ``--shards N --jobs J`` runs the N shards here, J at once, each system
 on a ROS domain of its own, into ``OUTPUT/shard_K_of_N`` and evaluates them together.
 
+``--learn-offset`` (beyond the paper) runs every trial with the orchestrator's learned aim
+offset (``aim.learn_offset``), learned from this campaign's trials alone: its file is
+``aim_offset.yaml`` in the output directory (new with the campaign, kept by ``--resume``; each
+shard learns its own), one estimate per modality, in trial order.
+
 ``--set KEY=VALUE`` overrides a scenario value (repeatable); an unknown key or a bad value is
 refused before anything starts. A campaign started while another system of the cell is up on
 the same ROS domain is refused (``vial_system``). Ctrl-C or SIGTERM stops the trial, takes the
@@ -60,9 +65,11 @@ RESULTS_FILE = 'results.jsonl'
 BAG_NAME = 'bag'
 # Keys of campaign.json that a resumed campaign must share with the one it continues.
 IDENTITY_KEYS = ('modalities', 'trials', 'seed', 'scenario', 'overrides', 'params',
-                 'record_images', 'real_time_factor', 'shard')
+                 'record_images', 'real_time_factor', 'shard', 'learn_offset')
 # What an identity key means when a campaign.json lacks it (written before the key existed).
-IDENTITY_DEFAULTS = {'params': {}}
+IDENTITY_DEFAULTS = {'params': {}, 'learn_offset': False}
+# --learn-offset: the orchestrator's learned aim offset file, in the campaign's directory.
+AIM_OFFSET_FILE = 'aim_offset.yaml'
 MAX_DOMAIN = 101
 RECORDER_READY_TIMEOUT = 30.0   # [s wall] for vial_recorder to subscribe
 # [s wall] for vial_recorder to write a trial result the orchestrator published before it
@@ -339,7 +346,8 @@ def run(identity, output, resume=False, log=print, progress=True):
             system = System(fingertips=tips, scenario=identity['scenario'],
                             seed=identity['seed'], overrides=identity['overrides'],
                             real_time_factor=identity['real_time_factor'],
-                            params=identity.get('params') or {}, log_dir=logs / tips)
+                            params=node_params(identity, campaign.output),
+                            log_dir=logs / tips)
             with system:
                 client = TrialClient()
                 try:
@@ -386,6 +394,16 @@ def run(identity, output, resume=False, log=print, progress=True):
     return campaign
 
 
+def node_params(identity, output):
+    """The nodes' extra parameters of a campaign: its --param ones, and --learn-offset's."""
+    params = {node: dict(values) for node, values in (identity.get('params') or {}).items()}
+    if identity.get('learn_offset'):
+        orchestrator = params.setdefault('orchestrator', {})
+        orchestrator['aim.learn_offset'] = True
+        orchestrator['aim_offset_file'] = str(pathlib.Path(output).resolve() / AIM_OFFSET_FILE)
+    return params
+
+
 def _rates(records):
     by = collections.OrderedDict()
     for r in records:
@@ -410,6 +428,9 @@ def _parser():
     parser.add_argument('--output', required=True, help='the campaign directory')
     parser.add_argument('--resume', action='store_true',
                         help='continue the campaign in --output after its last finished trial')
+    parser.add_argument('--learn-offset', action='store_true',
+                        help="beyond the paper: aim with the orchestrator's learned aim offset, "
+                             'learned from this campaign\'s trials (its file in --output)')
     parser.add_argument('--record-images', action='store_true',
                         help='also record the raw camera, DIGIT and debug images')
     parser.add_argument('--real-time-factor', type=float, default=1.0,
@@ -476,7 +497,7 @@ def main(argv=None):
     identity = {'modalities': names, 'trials': args.trials, 'seed': args.seed,
                 'scenario': args.scenario, 'overrides': overrides, 'params': params,
                 'record_images': args.record_images, 'real_time_factor': args.real_time_factor,
-                'shard': list(shard) if shard else None}
+                'shard': list(shard) if shard else None, 'learn_offset': args.learn_offset}
 
     def on_signal(signum, frame):
         raise KeyboardInterrupt
@@ -590,6 +611,7 @@ def shard_command(args, k, n, output, resume):
     for assignment in args.params:
         command += ['--param', assignment]
     command += ['--record-images'] * bool(args.record_images) + ['--paper'] * bool(args.paper)
+    command += ['--learn-offset'] * bool(args.learn_offset)
     command += ['--shard', f'{k}/{n}', '--output', str(output), '--no-progress']
     return command + (['--resume'] if resume else [])
 

@@ -8,6 +8,9 @@ Interfaces (DESIGN section 4):
     ``ros2 service call``.
     ``/insertion/trial_result`` (vial_msgs/msg/TrialResult): one message per finished trial
     (not for a request refused before anything moved).
+    ``/insertion/reset_aim_offset`` (std_srvs/srv/Trigger): forget the learned aim offset
+    (``aim_offset``; beyond the paper, used with ``aim.learn_offset`` true) and write the
+    empty file; the remedy for a file that cannot be read.
 
 One trial at a time: a goal or request while a trial runs is REJECTED (the running trial is
 never aborted by a newcomer; the arm may be carrying a vial) and logged; the service answers
@@ -21,7 +24,10 @@ Parameters: every key of ``config/orchestrator.yaml`` (``workflow.CONFIG_KEYS``,
 them (a bad value stops the start, or is refused on a live change, naming the key); each trial
 uses the values of its start. Besides: ``use_truth`` (judge from ``/sim/truth``; false on a
 real robot: judged by the paper's own test at the release) and the wall-clock limits of the
-port (``ros_port.RosCellPort``).
+port (``ros_port.RosCellPort``), and the learned aim offset's file and update
+(``aim_offset_*``). With ``aim.learn_offset`` true, a trial aims at the detection plus its
+modality's learned offset and, once it released the vial as placed, updates it; while the file
+cannot be read such a trial is refused with the reason, never run with a silent zero.
 """
 
 import math
@@ -41,10 +47,11 @@ from geometry_msgs.msg import Point
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from vial_msgs.action import InsertVial
 from vial_msgs.msg import TrialResult
+from std_srvs.srv import Trigger
 from vial_msgs.srv import TriggerInsertion
 from vial_common.node_main import run_node
 
-from vial_insertion import modalities, ros_port, workflow
+from vial_insertion import aim_offset, modalities, ros_port, workflow
 
 # Node parameters beyond the trial configuration: name -> (default, description).
 NODE_PARAMETERS = {
@@ -55,6 +62,14 @@ NODE_PARAMETERS = {
                            '[s wall]'),
     'state_timeout': (10.0, 'longest wait for a fresh TCP pose, finger opening or truth '
                             '[s wall]'),
+    'aim_offset_file': (aim_offset.DEFAULT_FILE, 'the learned aim offset file (aim.learn_offset'
+                        '; beside the hand-eye calibration); empty: kept in memory only'),
+    'aim_offset_window': (aim_offset.DEFAULT_WINDOW, 'samples after which the learned offset '
+                          'becomes an exponentially weighted mean'),
+    'aim_offset_prior': (aim_offset.DEFAULT_PRIOR, 'pseudo-samples of zero offset the learned '
+                         'mean starts from'),
+    'aim_offset_max_sample': (aim_offset.DEFAULT_MAX_SAMPLE, 'a sample farther from the aim is '
+                              'refused [m]'),
 }
 # How often the start-up report names the services still missing [s wall].
 REPORT_PERIOD = 5.0
@@ -117,6 +132,23 @@ class Orchestrator(Node):
             self, use_truth=bool(p['use_truth']), service_timeout=float(p['service_timeout']),
             move_timeout=float(p['move_timeout']), event_timeout=float(p['event_timeout']),
             state_timeout=float(p['state_timeout']))
+        self._aim, self._aim_error = None, None
+        self._aim_args = dict(
+            path=p['aim_offset_file'] or None, window=p['aim_offset_window'],
+            prior=float(p['aim_offset_prior']), max_sample=float(p['aim_offset_max_sample']))
+        # A bad parameter stops the start. A file that cannot be read does not: trials with
+        # aim.learn_offset are refused (with the reason) until a reset replaces it.
+        try:
+            learner = aim_offset.AimOffset(**self._aim_args, load=False)
+        except ValueError as e:
+            raise ValueError(f'aim_offset_{e}') from None     # e: 'window must be ...'
+        try:
+            learner.load()
+            self._aim = learner
+        except ValueError as e:
+            self._aim_error = f'{e}; /insertion/reset_aim_offset replaces it'
+            self.get_logger().error(f'{self._aim_error}: trials with aim.learn_offset are '
+                                    'refused until then')
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._pub_result = self.create_publisher(
             TrialResult, '/insertion/trial_result',
@@ -127,6 +159,8 @@ class Orchestrator(Node):
             goal_callback=self._on_goal, cancel_callback=self._on_cancel,
             callback_group=serving)
         self.create_service(TriggerInsertion, '/trigger_insertion', self._on_trigger,
+                            callback_group=serving)
+        self.create_service(Trigger, '/insertion/reset_aim_offset', self._on_reset_aim,
                             callback_group=serving)
         self._reported = None
         self.create_timer(REPORT_PERIOD, self._report_missing,
@@ -170,6 +204,50 @@ class Orchestrator(Node):
         with self._lock:
             self._config = config
         return SetParametersResult(successful=True)
+
+    # The learned aim offset -----------------------------------------------------------
+
+    def _on_reset_aim(self, request, response):
+        with self._lock:
+            try:
+                # With a file that cannot be read, the reset is what replaces it.
+                learner = self._aim or aim_offset.AimOffset(**self._aim_args, load=False)
+                learner.reset()
+            except OSError as e:
+                response.success = False
+                response.message = f'the aim offset file could not be written: {e}'
+                self.get_logger().error(response.message)
+                return response
+            self._aim, self._aim_error = learner, None
+        where = learner.path if learner.path is not None else 'memory only'
+        response.success, response.message = True, f'learned aim offset reset ({where})'
+        self.get_logger().info(response.message)
+        return response
+
+    def _aim_offset_for(self, modality, config):
+        """Return (offset, None), or (None, the reason a learning trial cannot start)."""
+        if not config.learn_aim_offset:
+            return (0.0, 0.0), None
+        with self._lock:
+            if self._aim is None:
+                return None, f'aim.learn_offset is true but {self._aim_error}'
+            return self._aim.offset(modality), None
+
+    def _learn_from(self, outcome, config):
+        if not config.learn_aim_offset:
+            return
+        log = self.get_logger()
+        with self._lock:
+            learner = self._aim
+            if learner is None:
+                return
+            try:
+                accepted, message = aim_offset.learn(learner, outcome)
+            except (OSError, ValueError) as e:
+                log.error(f'learned aim offset not saved: {e}')
+                return
+        log.info(f'learned aim offset: {message}' if accepted
+                 else f'learned aim offset unchanged: {message}')
 
     # Start-up report -------------------------------------------------------------------
 
@@ -295,10 +373,15 @@ class Orchestrator(Node):
                 seed = int(self.port.scene().seed)
             except workflow.PortError as e:
                 return self._refused(modality, f'no scene truth: {e}')
+        offset, reason = self._aim_offset_for(modality, config)
+        if reason is not None:
+            return self._refused(modality, reason)
         log.info(f'{modality} trial starting (scene seed {seed}, max_attempts '
-                 f'{max_attempts or config.max_attempts})')
+                 f'{max_attempts or config.max_attempts}'
+                 + (f', learned aim offset ({1000 * offset[0]:+.2f}, {1000 * offset[1]:+.2f}) mm'
+                    if config.learn_aim_offset else '') + ')')
         try:
-            outcome = workflow.run_trial(self.port, config, modality, max_attempts)
+            outcome = workflow.run_trial(self.port, config, modality, max_attempts, offset)
         except Exception as e:  # noqa: B902 - a bug must not take the node down mid-cell
             log.error(f'trial crashed: {e!r}\n{traceback.format_exc()}')
             # The trial started: its crash is a failed trial of the record, published as one.
@@ -307,6 +390,7 @@ class Orchestrator(Node):
             result.header.frame_id = 'base_link'
             self._pub_result.publish(result)
             return False, reason, result
+        self._learn_from(outcome, config)
         result = self._result_msg(outcome, seed)
         self._pub_result.publish(result)
         line = (f'{modality} trial: {"SUCCESS" if outcome.success else "FAILED"}'

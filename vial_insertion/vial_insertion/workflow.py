@@ -413,6 +413,9 @@ class TrialOutcome:
     ``refined_target`` (the visual baseline's close-up target), ``descent_points`` (the
     intended vial position of every descent), ``phases`` (every feedback phase in order),
     ``released`` and ``vial_held`` (at the end) are beyond the message, for logs and tests.
+    ``target`` is where the trial aimed: ``aim_reference`` (the detected target its first
+    descent aimed from: the close-up's for the visual baseline, else the home image's; None
+    when nothing was detected) plus ``aim_offset`` (x, y; zero unless learned).
     ``ended_at`` is ``CellPort.now()`` at the release (or when the trial failed): the
     message's header stamp.
     """
@@ -436,6 +439,8 @@ class TrialOutcome:
     released: bool = False
     vial_held: bool = False
     ended_at: typing.Optional[float] = None
+    aim_reference: typing.Optional[tuple] = None
+    aim_offset: tuple = (0.0, 0.0)
 
 
 # Configuration ---------------------------------------------------------------------------
@@ -554,6 +559,7 @@ CONFIG_KEYS = {
     'search.spacing': ('search_spacing', _positive),
     'search.strategy': ('search_strategy', _strategy),
     'search.use_planner': ('search_use_planner', _boolean),
+    'aim.learn_offset': ('learn_aim_offset', _boolean),
     'trial.max_attempts': ('max_attempts', lambda v, k: _integer(v, k, 1)),
     'trial.timeout': ('trial_timeout', _non_negative),
 }
@@ -618,6 +624,9 @@ class TrialConfig:
         search_spacing, search_strategy: the search's ``S`` (m) and order (``search.STRATEGIES``).
         search_use_planner: ask ``CellPort.plan_search`` (the search_planner node) for the
             points instead of this process's ``SearchState``; the same points either way.
+        learn_aim_offset: BEYOND THE PAPER (false = the paper): add the offset learned from
+            earlier trials (``aim_offset``; ``run_trial``'s ``aim_offset``) to the detected
+            target, and learn from this trial. The workflow only applies what it is given.
         max_attempts: descents a guarded method may make (``run_trial`` may override).
         trial_timeout: longest trial in ``now()`` seconds, 0 = no limit.
 
@@ -659,6 +668,7 @@ class TrialConfig:
     search_spacing: float = PAPER_SPACING
     search_strategy: str = 'envelope'
     search_use_planner: bool = False
+    learn_aim_offset: bool = False
     max_attempts: int = 25
     trial_timeout: float = 600.0
 
@@ -971,15 +981,17 @@ class InsertContext:
 
     """
 
-    def __init__(self, port, config, modality, max_attempts):
+    def __init__(self, port, config, modality, max_attempts, aim_offset=(0.0, 0.0)):
         """Start a trial's state; nothing is sent to the port."""
         self.port = port
         self.config = config
         self.modality = modality
         self.max_attempts = max_attempts
+        self.aim_offset = (float(aim_offset[0]), float(aim_offset[1]))
         self.attempts = 0
         self.detection = None
         self.target = None
+        self.aim_reference = None
         self.refined_target = None
         self.state = {}
         self.holding = False
@@ -1186,6 +1198,17 @@ class InsertContext:
                        f'{bounds}')
         return detection
 
+    def aimed(self, detected):
+        """Return the point to aim at for a ``detected`` target (x, y, z): plus the offset.
+
+        ``detected`` becomes the trial's ``aim_reference``, what a learned offset is measured
+        from.
+        """
+        self.aim_reference = tuple(float(v) for v in detected)
+        ox, oy = self.aim_offset
+        return (self.aim_reference[0] + ox, self.aim_reference[1] + oy) + \
+            self.aim_reference[2:]
+
     def close_up_position(self, xy):
         """Return the TCP position that puts the camera straight above ``xy`` for a close-up."""
         return tuple(float(c) for c in self.config.close_up_tcp(xy))
@@ -1217,14 +1240,19 @@ class InsertContext:
         self.phase(PHASE_IMAGE, 'imaging the bench')
         detection = self.detect(refine=False)
         self.detection = detection
-        self.target = tuple(float(v) for v in detection.target)
+        self.target = self.aimed(detection.target)
         truth = self.port.truth()
         if truth is not None and truth.slot_centres:
             centres = np.asarray(truth.slot_centres, dtype=float)[:, :2]
             distance = np.linalg.norm(centres - np.asarray(self.target[:2]), axis=1)
             self.target_slot = int(np.argmin(distance))
-        self.phase(PHASE_DETECT, f'target ({self.target[0]:.4f}, {self.target[1]:.4f}) m, '
-                   f'bounds {detection.bound_width:.4f} x {detection.bound_height:.4f} m')
+        offset = ''
+        if any(self.aim_offset):
+            offset = (f' (the detection plus the learned offset ({1000 * self.aim_offset[0]:+.2f}'
+                      f', {1000 * self.aim_offset[1]:+.2f}) mm)')
+        self.phase(PHASE_DETECT, f'target ({self.target[0]:.4f}, {self.target[1]:.4f}) m'
+                   f'{offset}, bounds {detection.bound_width:.4f} x '
+                   f'{detection.bound_height:.4f} m')
 
     def _pick(self, modality):
         c = self.config
@@ -1406,7 +1434,8 @@ class InsertContext:
             judged_from_truth=truth is not None, refined_target=self.refined_target,
             descent_points=tuple(self.descent_points),
             phases=tuple(self.phases), released=self.released, vial_held=self.holding,
-            ended_at=self._t_end)
+            ended_at=self._t_end, aim_reference=self.aim_reference,
+            aim_offset=self.aim_offset)
 
     def _verdict(self, held, settled):
         """Return (success, failure reason, message) of a released vial.
@@ -1465,7 +1494,7 @@ class InsertContext:
         return False, FAILURE_ERROR, f'after the release the truth says {state}'
 
 
-def run_trial(port, config, modality, max_attempts=0):
+def run_trial(port, config, modality, max_attempts=0, aim_offset=(0.0, 0.0)):
     """Run one insertion trial and return its TrialOutcome.
 
     Args:
@@ -1474,10 +1503,12 @@ def run_trial(port, config, modality, max_attempts=0):
         modality: a registered modality name (``modalities.names()``).
         max_attempts: descents a guarded method may make; 0 = ``config.max_attempts``. The
             visual baseline always makes one.
+        aim_offset: (x, y) m added to the detected target (a learned offset,
+            ``aim_offset.AimOffset``); it must be zero unless ``config.learn_aim_offset``.
 
     Raises:
-        ValueError: on an unknown modality or a negative ``max_attempts`` (before anything
-            moves: the node rejects such a goal).
+        ValueError: on an unknown modality, a negative ``max_attempts`` or a bad
+            ``aim_offset`` (before anything moves: the node rejects such a goal).
 
     """
     # The modalities import this module, so they are imported only once it is complete.
@@ -1487,7 +1518,16 @@ def run_trial(port, config, modality, max_attempts=0):
     if isinstance(max_attempts, bool) or not isinstance(max_attempts, int) or max_attempts < 0:
         raise ValueError(f'max_attempts must be an integer >= 0 (0: the default), got '
                          f'{max_attempts!r}')
+    try:
+        offset = tuple(float(v) for v in aim_offset)
+    except (TypeError, ValueError):
+        offset = ()
+    if len(offset) != 2 or not all(math.isfinite(v) for v in offset):
+        raise ValueError(f'aim_offset must be two finite numbers (m), got {aim_offset!r}')
+    if any(offset) and not config.learn_aim_offset:
+        raise ValueError('an aim_offset is given but aim.learn_offset is false: the paper\'s '
+                         'methods aim at the detection itself')
     impl = modalities.create(modality)
     limit = max_attempts or config.max_attempts
     return InsertContext(port, config.for_fingertips(impl.fingertips), impl.name,
-                         limit).run(impl)
+                         limit, offset).run(impl)

@@ -31,8 +31,10 @@ class VisualModality(Modality):
         ctx.refined_target = revised
         ctx.phase(workflow.PHASE_REFINE,
                   f'revised target ({revised[0]:.4f}, {revised[1]:.4f}) m, moved '
-                  f'{1000 * _distance(revised, ctx.target):.1f} mm')
-        descent = ctx.descend(revised[:2], guarded=False,
+                  f'{1000 * _distance(revised, ctx.aim_reference):.1f} mm')
+        # A learned offset (zero in the paper) is the close-up's own: measured from it.
+        aim = ctx.aimed(revised)
+        descent = ctx.descend(aim[:2], guarded=False,
                               acceleration=ctx.config.descent_acceleration)
         if descent.placed:
             return workflow.InsertOutcome(release=True, blind=True,
