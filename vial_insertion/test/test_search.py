@@ -185,6 +185,7 @@ def test_a_new_strategy_is_a_registered_function():
             search.register_strategy('envelope')(x_axis)
     finally:
         del search.STRATEGIES['x_axis_only_for_test']
+        del search.GEOMETRIES['x_axis_only_for_test']
 
 
 @pytest.mark.parametrize('kwargs, message', [
@@ -257,3 +258,75 @@ def test_search_state_agrees_with_envelope_points():
     while (point := state.next_point()) is not None:
         got.append(point)
     assert got == expected
+
+
+# The triangular lattice (beyond the paper) ------------------------------------------------
+
+H = 0.003      # a triangular spacing: sqrt(3) times a 1.75 mm capture radius is 3.03 mm
+# Ring 1 by hand: the six neighbours at S, counter-clockwise from +x, as axial (q, s) with
+# offset (q + s / 2, s sqrt(3) / 2) S.
+HEX_RING_1 = [(1, 0), (0, 1), (-1, 1), (-1, 0), (0, -1), (1, -1)]
+HEX_RING_1_XY = [(1.0, 0.0), (0.5, 0.866025), (-0.5, 0.866025), (-1.0, 0.0), (-0.5, -0.866025),
+                 (0.5, -0.866025)]
+
+
+def test_the_hexagonal_rings_hold_six_e_points_nearest_first():
+    points = search.envelope_points(R, H, _box(10, 10), strategy='hexagonal', max_points=18)
+    assert _indices(points[:6]) == HEX_RING_1
+    for p, (u, v) in zip(points, HEX_RING_1_XY):
+        assert (p.x, p.y) == pytest.approx((R[0] + H * u, R[1] + H * v), abs=1e-6 * H)
+        assert p.envelope == 1
+    ring_2 = points[6:18]
+    assert [p.envelope for p in ring_2] == [2] * 12
+    # The six at sqrt(3) S (between two ring-1 points) come before the six corners at 2 S.
+    distances = [math.hypot(p.x - R[0], p.y - R[1]) / H for p in ring_2]
+    assert distances == pytest.approx([math.sqrt(3.0)] * 6 + [2.0] * 6)
+    assert len(search.hex_ring(3)) == 18 and len(search.hex_ring(7)) == 42
+
+
+@pytest.mark.parametrize('halves', [(3.5, 3.5), (2.5, 1.5), (7.3, 2.1), (1.2, 6.6)])
+def test_hexagonal_points_are_inside_distinct_never_the_centre_and_all_of_them(halves):
+    bounds = (2.0 * halves[0] * H, 2.0 * halves[1] * H)
+    points = search.envelope_points(R, H, bounds, strategy='hexagonal')
+    indices = _indices(points)
+    assert len(indices) == len(set(indices)) and (0, 0) not in indices
+    for p in points:
+        assert abs(p.x - R[0]) < bounds[0] / 2.0 and abs(p.y - R[1]) < bounds[1] / 2.0
+    # Every triangular lattice point strictly inside, found by brute force.
+    expected = set()
+    for q in range(-30, 31):
+        for t in range(-30, 31):
+            u, v = q + t / 2.0, t * math.sqrt(3.0) / 2.0
+            if abs(u) < halves[0] - 1e-9 and abs(v) < halves[1] - 1e-9 and (q, t) != (0, 0):
+                expected.add((q, t))
+    assert set(indices) == expected
+
+
+def test_the_triangular_lattice_leaves_no_hole_wider_than_s_over_sqrt3():
+    # The centre and rings 1-2 of the triangular lattice (18 points at 3 mm) leave no position
+    # of the disc of radius sqrt(3) S (5.2 mm) farther than S / sqrt(3) (1.73 mm) from a
+    # descent; the square lattice's centre and envelopes 1-2 (24 points at 2.5 mm) leave
+    # S / sqrt(2) (1.77 mm) over the disc of radius 2 S (5 mm).
+    for strategy, spacing, count, reach, hole in (
+            ('hexagonal', H, 18, math.sqrt(3.0) * H, H / math.sqrt(3.0)),
+            ('envelope', S, 24, 2.0 * S, S / math.sqrt(2.0))):
+        points = [(0.0, 0.0)] + [(p.x, p.y) for p in search.envelope_points(
+            (0.0, 0.0), spacing, (0.1, 0.1), strategy=strategy, max_points=count)]
+        worst = 0.0
+        for i in range(-40, 41):
+            for j in range(-40, 41):
+                x, y = reach * i / 40.0, reach * j / 40.0
+                if math.hypot(x, y) <= reach:
+                    worst = max(worst, min(math.hypot(x - a, y - b) for a, b in points))
+        assert 0.97 * hole <= worst <= hole + 1e-12, strategy     # the grid misses the corner
+
+
+def test_a_tried_position_rules_out_the_hexagonal_point_within_half_a_spacing():
+    state = search.SearchState(R, H, _box(10, 10), strategy='hexagonal')
+    state.mark_tried((R[0] + 0.5 * H, R[1] + 0.2 * H))     # 0.54 S from (0, 0) and (1, 0)
+    state.mark_tried((R[0] + 1.4 * H, R[1]))                # 0.4 S from (1, 0): yes
+    # The corner between (0, 0), (1, 0) and (0, 1) is S / sqrt(3) from each: none.
+    state.mark_tried((R[0] + 0.5 * H, R[1] + H / (2.0 * math.sqrt(3.0))))
+    assert state.tried_e == {(1, 0)}
+    first = state.next_point()
+    assert (first.e_x, first.e_y) == (0, 1)            # ring 1's first untried point

@@ -1124,3 +1124,17 @@ def test_learned_across_trials_the_offset_takes_out_a_fixed_detection_error():
     # The paper's method, on the same scenes, searches every time.
     assert [run(FakeCell(detection_error=(0.004, 0.0)), 'force').attempts
             for _ in range(2)] == [4, 4]
+
+
+def test_the_hexagonal_search_descends_on_the_triangular_lattice_around_the_aim():
+    # Beyond the paper (search.strategy hexagonal): a 3 mm error (+x) at S = 3 mm. Ring 1 from
+    # (+1, 0): 6 mm off, then (0, 1) at (1.5, 2.6) mm from r, 5.2 mm off, then (-1, 1), 3 mm
+    # off, then (-1, 0): on the slot.
+    config = dataclasses.replace(CONFIG, search_strategy='hexagonal', search_spacing=0.003)
+    cell = FakeCell(config, detection_error=(0.003, 0.0))
+    outcome = run(cell, 'force', config)
+    assert outcome.success and outcome.attempts == 5, outcome.message
+    r = np.array(slot_xy(cell, 5)) + (0.003, 0.0)
+    h = 0.003 * math.sqrt(3.0) / 2.0
+    expected = [r, r + (0.003, 0.0), r + (0.0015, h), r + (-0.0015, h), r + (-0.003, 0.0)]
+    assert np.allclose(outcome.descent_points, expected)

@@ -31,6 +31,18 @@ Strategies are functions of the lattice extent registered by name in ``STRATEGIE
 search order is a new function and not a new branch in this module. ``'envelope'`` is the
 paper's; ``'coarse_to_fine'`` is BEYOND THE PAPER (its Discussion proposes it, untested).
 
+``'hexagonal'`` (BEYOND THE PAPER) lays its points on a triangular lattice of spacing ``S``
+instead: ``r + S * (q + s / 2, s * sqrt(3) / 2)`` for integer axial indices ``(q, s)``, kept in
+``SearchPoint.e_x``, ``e_y``, in rings of hexagonal distance ``E = 1, 2, ...`` (6 E points each;
+within a ring nearest first, ties counter-clockwise from ``+x``, as the square rings). A slot
+takes a descent within its capture radius ``c`` of its centre; a square lattice leaves no
+point farther than ``S / sqrt(2)`` from anywhere, a triangular one no point farther than
+``S / sqrt(3)``: covering the plane without holes needs ``S <= sqrt(2) c`` on the square
+lattice, ``S <= sqrt(3) c`` on the triangular one, which then needs ``sqrt(3) / 2 * 2 / 3 =``
+about 0.58 times as many descents for the same area. The bounds, ``V`` and the centre are as
+for the square lattice; a tried position rules out the lattice point within ``S / 2`` of it
+(the disc inscribed in its hexagonal cell).
+
 Pure Python: no rclpy, no numpy.
 """
 
@@ -53,6 +65,9 @@ ON_BOUND_TOL = 1e-9
 MAX_LATTICE_POINTS = 1_000_000
 
 STRATEGIES = {}
+# The lattice of each strategy: 'square' (r + S * e) or 'hexagonal' (the triangular lattice).
+GEOMETRIES = {}
+SQRT3_2 = math.sqrt(3.0) / 2.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,19 +91,25 @@ class SearchPoint:
     level: int = 0
 
 
-def register_strategy(name):
+def register_strategy(name, geometry='square'):
     """Return a decorator that registers a strategy function under ``name``.
 
-    A strategy is called as ``strategy(nx, ny)`` with the largest lattice indices inside the
-    bounds (``|e_x| <= nx``, ``|e_y| <= ny``; both at least 0) and yields ``(e_x, e_y, level)``
-    in trial order. The caller converts indices to positions, drops the tried points and
-    applies ``max_points``; a strategy must yield only indices inside that box, never
-    ``(0, 0)``, and never one index twice.
+    A square strategy is called as ``strategy(nx, ny)`` with the largest lattice indices inside
+    the bounds (``|e_x| <= nx``, ``|e_y| <= ny``; both at least 0) and yields
+    ``(e_x, e_y, level)`` in trial order. The caller converts indices to positions, drops the
+    tried points and applies ``max_points``; a strategy must yield only indices inside that
+    box, never ``(0, 0)``, and never one index twice. A hexagonal strategy is called as
+    ``strategy(hx, hy)`` with the bounds' half-extents in units of ``S`` and yields axial
+    ``(q, s, level)``; the caller drops those outside the bounds.
     """
+    if geometry not in ('square', 'hexagonal'):
+        raise ValueError(f"geometry must be 'square' or 'hexagonal', got {geometry!r}")
+
     def decorator(func):
         if name in STRATEGIES:
             raise ValueError(f'search strategy {name!r} is already registered')
         STRATEGIES[name] = func
+        GEOMETRIES[name] = geometry
         return func
     return decorator
 
@@ -163,6 +184,41 @@ def coarse_to_fine_strategy(nx, ny):
                 yield e_x, e_y, level
 
 
+def hex_offset(q, s):
+    """Return the offset from ``r`` of axial index ``(q, s)``, in units of ``S``."""
+    return (q + 0.5 * s, SQRT3_2 * s)
+
+
+def hex_distance(q, s):
+    """Return the hexagonal ring of axial index ``(q, s)`` (its lattice steps from ``r``)."""
+    return (abs(q) + abs(s) + abs(q + s)) // 2
+
+
+def hex_ring(envelope):
+    """Return the axial indices of hexagonal ring ``envelope`` (6 E of them), in ring order."""
+    points = [(q, s) for q in range(-envelope, envelope + 1)
+              for s in range(-envelope, envelope + 1) if hex_distance(q, s) == envelope]
+    # Squared distance q^2 + q s + s^2 (in S^2) is an integer: exact ties, broken by angle.
+    points.sort(key=lambda qs: (qs[0] * qs[0] + qs[0] * qs[1] + qs[1] * qs[1],
+                                math.atan2(*reversed(hex_offset(*qs))) % (2.0 * math.pi)))
+    return points
+
+
+@register_strategy('hexagonal', geometry='hexagonal')
+def hexagonal_strategy(hx, hy):
+    """Yield the rings of the triangular lattice outwards, each nearest first. BEYOND THE PAPER.
+
+    Ring ``E``'s points lie at least ``E * sqrt(3) / 2`` from ``r`` and every point inside the
+    bounds lies within ``sqrt(hx^2 + hy^2)`` of it: past that ring none can be inside.
+    """
+    reach = math.hypot(hx, hy)
+    envelope = 1
+    while envelope * SQRT3_2 < reach:
+        for q, s in hex_ring(envelope):
+            yield q, s, 0
+        envelope += 1
+
+
 def _finite_pair(value, name):
     """Return ``value`` as a tuple of two finite floats, or raise ValueError."""
     try:
@@ -229,12 +285,25 @@ class _Lattice:
         if max_points < 0:
             raise ValueError(f'max_points must be >= 0 (0: no limit), got {max_points}')
         self.max_points = max_points
+        self.geometry = GEOMETRIES[strategy]
         self.nx = _largest_index_inside(width / 2.0, spacing)
         self.ny = _largest_index_inside(height / 2.0, spacing)
         if self.nx < 0 or self.ny < 0:
             # A zero-width bound holds no point at all under the exclusive rule.
             self.nx = self.ny = -1
-        count = self.size()
+        # Half-extents in units of S, less the tolerance that makes the bounds exclusive.
+        self.hx = width / 2.0 / spacing - ON_BOUND_TOL
+        self.hy = height / 2.0 / spacing - ON_BOUND_TOL
+        if self.geometry == 'hexagonal':
+            if not (math.isfinite(self.hx) and math.isfinite(self.hy)):
+                raise ValueError(f'spacing {spacing!r} is too small for the bounds '
+                                 f'{(width, height)}')
+            # The triangular lattice has 2 / sqrt(3) points per S^2: estimated before counting.
+            count = int(4.0 * max(self.hx, 0.0) * max(self.hy, 0.0) / SQRT3_2)
+            if count <= MAX_LATTICE_POINTS:
+                count = self.size()
+        else:
+            count = self.size()
         if max_points == 0 and count > MAX_LATTICE_POINTS:
             raise ValueError(
                 f'{count} search points fit the bounds {(width, height)} at spacing '
@@ -243,13 +312,34 @@ class _Lattice:
 
     def size(self):
         """Return how many lattice points lie inside the bounds, the centre excluded."""
+        if self.geometry == 'hexagonal':
+            return sum(1 for _ in self.points())
         if self.nx < 0:
             return 0
         return (2 * self.nx + 1) * (2 * self.ny + 1) - 1
 
+    def _inside(self, u, v):
+        return abs(u) < self.hx and abs(v) < self.hy
+
     def index_of(self, xy):
-        """Return the index whose open ``S x S`` cell holds position ``xy``, or None."""
+        """Return the index whose open ``S x S`` cell holds position ``xy``, or None.
+
+        On the triangular lattice: the index within ``S / 2`` of ``xy``, or None.
+        """
         p_x, p_y = xy
+        if self.geometry == 'hexagonal':
+            u, v = (p_x - self.r_x) / self.spacing, (p_y - self.r_y) / self.spacing
+            s_f = v / SQRT3_2
+            q_f = u - 0.5 * s_f
+            # The nearest lattice point is one of the four around the fractional index.
+            best = None
+            for q in (math.floor(q_f), math.floor(q_f) + 1):
+                for s_i in (math.floor(s_f), math.floor(s_f) + 1):
+                    du, dv = hex_offset(q, s_i)
+                    d = math.hypot(u - du, v - dv)
+                    if best is None or d < best[0]:
+                        best = (d, (int(q), int(s_i)))
+            return best[1] if best[0] < 0.5 - ON_BOUND_TOL else None
         index = []
         for p, r in ((p_x, self.r_x), (p_y, self.r_y)):
             k = round((p - r) / self.spacing)
@@ -273,6 +363,16 @@ class _Lattice:
 
     def points(self):
         """Yield every SearchPoint of the strategy in order (nothing filtered)."""
+        if self.geometry == 'hexagonal':
+            if self.hx <= 0.0 or self.hy <= 0.0:
+                return
+            for q, s, level in STRATEGIES[self.strategy](self.hx, self.hy):
+                u, v = hex_offset(q, s)
+                if self._inside(u, v):
+                    yield SearchPoint(x=self.r_x + self.spacing * u,
+                                      y=self.r_y + self.spacing * v, e_x=q, e_y=s,
+                                      envelope=hex_distance(q, s), level=level)
+            return
         if self.nx < 0:
             return
         for e_x, e_y, level in STRATEGIES[self.strategy](self.nx, self.ny):
@@ -294,9 +394,10 @@ def envelope_points(target_xy, spacing, bounds_wh, tried=(), max_points=0,
         tried: positions ``(x, y)`` (m) or SearchPoints already tried (the paper's ``V``),
             each ruling out the lattice point whose ``S x S`` cell holds it.
         max_points: return at most this many points (0: all).
-        strategy: a name in ``STRATEGIES``: ``'envelope'`` (the paper's) or
-            ``'coarse_to_fine'`` (beyond the paper).
-        tried_e: integer indices ``(e_x, e_y)`` already tried, matched exactly.
+        strategy: a name in ``STRATEGIES``: ``'envelope'`` (the paper's),
+            ``'coarse_to_fine'`` or ``'hexagonal'`` (beyond the paper).
+        tried_e: integer indices ``(e_x, e_y)`` already tried, matched exactly (axial
+            ``(q, s)`` for ``'hexagonal'``).
 
     Returns:
         A list of SearchPoint, no duplicates, never the centre, all inside the bounds.
