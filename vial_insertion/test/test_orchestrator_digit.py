@@ -37,6 +37,34 @@ def test_a_missing_graph_is_named(nodes, ros_client):
     assert proc.poll() is None
 
 
+def test_an_unreadable_aim_offset_file_refuses_learning_trials_until_a_reset(
+        nodes, ros_client, tmp_path):
+    """The orchestrator alone, its learned aim offset file not one: it starts, says so, and
+    refuses a trial that would use it (not a silent zero); the reset replaces the file."""
+    from std_srvs.srv import Trigger
+    path = tmp_path / 'aim_offset.yaml'
+    path.write_text('version: 1\noffsets: {force: {x: 0.001}}\n')
+    proc = nodes.start('vial_insertion', 'orchestrator', params={
+        'use_sim_time': True, 'aim_offset_file': str(path), 'aim.learn_offset': True})
+    client = ros_client.node.create_client(TriggerInsertion, '/trigger_insertion')
+    reset = ros_client.node.create_client(Trigger, '/insertion/reset_aim_offset')
+    ros_client.wait_for_service(client, timeout=60)
+    ros_client.wait_for_service(reset, timeout=60)
+    reply = ros_client.call(client, TriggerInsertion.Request(modality='force'), timeout=60)
+    assert not reply.success
+    assert f'aim offset file {path}' in reply.message and 'reset_aim_offset' in reply.message, \
+        reply.message
+    answer = ros_client.call(reset, Trigger.Request())
+    assert answer.success and str(path) in answer.message, answer.message
+    assert 'offsets: {}' in path.read_text()
+    # The offset is fine now: the trial is refused only for the graph that is not up.
+    reply = ros_client.call(client, TriggerInsertion.Request(modality='force'), timeout=60)
+    assert not reply.success and '/ur5/move_linear' in reply.message, reply.message
+    assert 'aim offset' not in reply.message
+    assert proc.poll() is None
+    assert 'trials with aim.learn_offset are refused until then' in nodes.output(proc)
+
+
 @pytest.fixture(scope='module')
 def digit_system(tmp_path_factory):
     system = System(fingertips='digit', real_time_factor=1.0,

@@ -348,6 +348,9 @@ class Orchestrator(Node):
                                  f'{self._config.max_attempts}), got {max_attempts}')
         with self._lock:
             config = self._config
+        offset, reason = self._aim_offset_for(modality, config)
+        if reason is not None:
+            return self._refused(modality, reason)
         required = required_services(modality, config)
         missing = self.port.missing(required)
         deadline = time.monotonic() + DISCOVERY_GRACE
@@ -373,9 +376,6 @@ class Orchestrator(Node):
                 seed = int(self.port.scene().seed)
             except workflow.PortError as e:
                 return self._refused(modality, f'no scene truth: {e}')
-        offset, reason = self._aim_offset_for(modality, config)
-        if reason is not None:
-            return self._refused(modality, reason)
         log.info(f'{modality} trial starting (scene seed {seed}, max_attempts '
                  f'{max_attempts or config.max_attempts}'
                  + (f', learned aim offset ({1000 * offset[0]:+.2f}, {1000 * offset[1]:+.2f}) mm'
