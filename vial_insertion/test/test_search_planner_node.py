@@ -96,7 +96,7 @@ def test_bad_input_is_refused_and_the_planner_keeps_answering(planner):
         assert not response.success, fields
         assert reason in response.message, (fields, response.message)
         assert list(response.points) == [] and list(response.envelope) == []
-    assert "known: ['coarse_to_fine', 'envelope']" in call(strategy='spiral').message
+    assert "known: ['coarse_to_fine', 'envelope', 'hexagonal']" in call(strategy='spiral').message
     _assert_same(call(), _expected())
     assert proc.poll() is None
 
