@@ -331,12 +331,14 @@ def test_a_slow_approach_slows_the_last_millimetres_of_a_descent(rubber_system, 
     # force method's 0.1 m/s^2, 0.2 s to speed up and 0.2 s to slow down (2 mm each), 2.45 s.
     # With the last 3 mm above r_z and the 10 mm below at 5 mm/s: 32 mm as before (1.80 s),
     # then 13 mm at 5 mm/s (0.05 s up and down, 2.65 s), 4.45 s: 2.0 s longer in motion.
-    # The trial's runtime is not compared: at factor 1 it also holds the host's latency
-    # between moves (1.80 s longer on a loaded CI host, 1.99 s on a quiet one).
+    # The trial's runtime is not compared: it also holds the host's latency between moves
+    # (1.80 s longer on a loaded CI host at factor 1, 1.99 s on a quiet one). The motion is
+    # simulated time whatever the factor: run at 0.
     cell = Cell(ros_client)
     trace = TcpTrace(ros_client.node)
     results, moving = {}, {}
     try:
+        set_real_time_factor(ros_client, 0.0)
         for clearance in (0.0, 0.003):
             set_double(ros_client, 'orchestrator', 'motion.slow_approach_clearance', clearance)
             cell.reset(SEED)
@@ -349,6 +351,7 @@ def test_a_slow_approach_slows_the_last_millimetres_of_a_descent(rubber_system, 
             moving[clearance] = descent_moving_time(samples, 0.0445)
     finally:
         set_double(ros_client, 'orchestrator', 'motion.slow_approach_clearance', 0.0)
+        set_real_time_factor(ros_client, 1.0)
     paper, slow = results[0.0], results[0.003]
     assert paper.success and slow.success, (paper.message, slow.message)
     assert paper.attempts == slow.attempts == 1
