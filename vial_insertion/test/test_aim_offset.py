@@ -117,3 +117,62 @@ def test_it_learns_from_the_descent_released_after_never_from_the_truth():
         accepted, message = aim_offset.learn(learner, _outcome(**fields))
         assert not accepted and 'no sample' in message
     assert learner.estimate('force').samples == 1
+
+
+# method 'posterior' ------------------------------------------------------------------------
+
+def _posterior(**kwargs):
+    args = dict(method='posterior', capture_radius=0.001, residual_std=0.0, prior_std=1.0)
+    args.update(kwargs)
+    return AimOffset(**args)
+
+
+def test_the_posterior_of_hard_constraints_is_the_centre_of_what_they_leave():
+    # No random error, a flat prior: the slot is within 1 mm of each point the vial went in
+    # at. One success at (+1, 0) mm: the disc around it, mean (+1, 0). A second at (+2.5, 0)
+    # mm: the lens between the two discs, mean half-way, (+1.75, 0), where the mean of the
+    # samples would say the same but a first-time success at the aim would pull it back.
+    learner = _posterior()
+    learner.update('tactile', (0.0, 0.0), (0.001, 0.0))
+    assert learner.offset('tactile') == pytest.approx((0.001, 0.0), abs=2e-5)
+    learner.update('tactile', (0.0, 0.0), (0.0025, 0.0))
+    assert learner.offset('tactile') == pytest.approx((0.00175, 0.0), abs=2e-5)
+    # A first-time success at the offset's aim (1.75 mm) keeps the lens and its centre.
+    learner.update('tactile', (0.0, 0.0), (0.00175, 0.0))
+    assert learner.offset('tactile') == pytest.approx((0.00175, 0.0), abs=2e-5)
+
+
+def test_a_descent_on_the_rim_pushes_the_posterior_away_from_it():
+    # In at the aim (0, 0); a 1 mm disc, minus the disc of a rim hit at (+1.25, 0) mm: the
+    # part left lies on the -x side of the aim, and the mean with it.
+    learner = _posterior()
+    learner.update('tactile', (0.0, 0.0), (0.0, 0.0), missed=[(0.00125, 0.0)])
+    x, y = learner.offset('tactile')
+    assert x < -0.0002 and y == pytest.approx(0.0, abs=1e-6)
+    # The mean learns nothing from the same trial: its sample is the aim.
+    mean = AimOffset()
+    aim_offset.learn(mean, _outcome(aim_reference=(0.0, 0.0), descent_points=(
+        (0.00125, 0.0), (0.0, 0.0))))
+    assert mean.offset('force') == (0.0, 0.0)
+
+
+def test_the_posterior_keeps_its_trials_in_the_file_and_forgets_past_the_window(tmp_path):
+    path = tmp_path / 'aim_offset.yaml'
+    learner = _posterior(path=path, window=2)
+    for placed in ((0.001, 0.0), (0.0025, 0.0), (0.004, 0.0)):
+        learner.update('tactile', (0.0, 0.0), placed, missed=[(0.0, 0.0)])
+    # The last two: the lens between (+2.5, 0) and (+4, 0) mm.
+    assert learner.offset('tactile') == pytest.approx((0.00325, 0.0), abs=2e-5)
+    again = _posterior(path=path, window=2)
+    assert again.estimate('tactile') == learner.estimate('tactile')
+    assert [placed for placed, _ in again.estimate('tactile').trials] == [(0.0025, 0.0),
+                                                                          (0.004, 0.0)]
+    assert again.estimate('tactile').samples == 3
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'method': 'median'}, 'method'), ({'capture_radius': 0.0}, 'capture_radius'),
+    ({'residual_std': -0.001}, 'residual_std'), ({'prior_std': float('inf')}, 'prior_std')])
+def test_bad_posterior_parameters_are_refused_by_name(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        AimOffset(**kwargs)

@@ -1138,3 +1138,29 @@ def test_the_hexagonal_search_descends_on_the_triangular_lattice_around_the_aim(
     h = 0.003 * math.sqrt(3.0) / 2.0
     expected = [r, r + (0.003, 0.0), r + (0.0015, h), r + (-0.0015, h), r + (-0.003, 0.0)]
     assert np.allclose(outcome.descent_points, expected)
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_the_posterior_learns_a_fixed_error_closer_than_the_mean(seed):
+    # 30 force trials, each detection off by a fixed (+1.4, +1.0) mm (the calibration's) plus
+    # 0.5 mm of its own per axis; the fake rack's 1.75 mm capture. The mean stops moving once
+    # trials go in at their first descent; the posterior keeps narrowing where the slot is.
+    # Measured (2026-12-24): the mean ends 0.59, 0.87, 0.83 mm off the fixed error, the
+    # posterior 0.15, 0.50, 0.28 mm, with as many first-time successes (16-19 of the last 20).
+    from vial_insertion import aim_offset
+    ends = {}
+    for method in ('mean', 'posterior'):
+        rng = np.random.default_rng(seed)
+        learner = aim_offset.AimOffset(method=method, capture_radius=CAPTURE,
+                                       residual_std=0.0005, prior_std=0.0015)
+        first = 0
+        for k in range(30):
+            error = np.array([0.0014, 0.0010]) + rng.normal(0.0, 0.0005, 2)
+            cell = FakeCell(detection_error=tuple(error))
+            outcome = workflow.run_trial(cell, LEARN, 'force', 0, learner.offset('force'))
+            assert outcome.success, outcome.message
+            aim_offset.learn(learner, outcome)
+            first += outcome.first_time_success and k >= 10
+        ends[method] = (np.hypot(*(np.array(learner.offset('force')) + (0.0014, 0.0010))), first)
+    assert ends['posterior'][0] < 0.6 * ends['mean'][0], ends
+    assert ends['posterior'][0] < 0.0006 and ends['posterior'][1] >= 16, ends

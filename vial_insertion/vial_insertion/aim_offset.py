@@ -19,6 +19,18 @@ in it follows them as an exponentially weighted mean (a cell that drifts, a re-m
 A sample farther than ``max_sample`` from the aim is refused: larger than the search's reach,
 it says more about the scene (another slot, a detection gone wrong) than the calibration.
 
+That mean has a fixed point: a trial that goes in at its first descent brings the aim itself
+as its sample, so once most trials go in first time the estimate stops moving, wherever in the
+slot's capture it stands (seen in the cell: ``docs/results.md``). ``method='posterior'`` uses
+what each trial says instead: the slot lay within the capture radius ``c`` of the point the
+vial went in at and farther than ``c`` from every point where a descent of that trial met the
+rim. Over a grid of offsets ``b`` it multiplies, per trial, the chance of that region under a
+Gaussian of the trial's own random error (``residual_std``: the vial's place in the grasp, the
+pixels) around ``b``, and a Gaussian prior of the calibration's error (``prior_std``); the
+estimate is the posterior mean over the last ``window`` trials. ``c`` is the modality's
+measured capture radius (1 mm for the tactile stop, 1.75 mm with the force method's lead-in:
+``docs/benchmarks.md``), one value for every key of a learner.
+
 The file is YAML, written whole on every update (a temporary file renamed over it), beside
 the hand-eye calibration by default; a file that cannot be read is an error, never an offset
 of zero in silence.
@@ -30,6 +42,7 @@ import os
 import pathlib
 import tempfile
 
+import numpy as np
 import yaml
 
 DEFAULT_FILE = '~/.ros/vial_insertion/aim_offset.yaml'
@@ -38,6 +51,15 @@ DEFAULT_WINDOW = 20
 DEFAULT_PRIOR = 1.0
 # [m] the search's reach: the paper's envelopes 1 and 2 at 2.5 mm go 5 mm out along each axis
 DEFAULT_MAX_SAMPLE = 0.005
+METHODS = ('mean', 'posterior')
+# method 'posterior': the tactile stop's capture radius (docs/benchmarks.md, "Tactile stop:
+# capture radius of a slot"), the random error left after the in-hand correction (the detected
+# target's std over the reference scenes, 0.26-0.29 mm: docs/results.md), and the reference's
+# hand-eye error budget per axis (1.1 mm translation, reference.yaml errors).
+DEFAULT_CAPTURE_RADIUS = 0.001
+DEFAULT_RESIDUAL_STD = 0.0003
+DEFAULT_PRIOR_STD = 0.0015
+GRID_STEP = 0.0001              # [m] of the posterior's grid
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +69,8 @@ class Estimate:
     x: float = 0.0
     y: float = 0.0
     samples: int = 0
+    # method 'posterior': the last trials, each (placed, (missed, ...)), points less the aim
+    trials: tuple = ()
 
     @property
     def xy(self):
@@ -64,11 +88,51 @@ def _finite_pair(value, what):
     return x, y
 
 
+def _gaussian_blur(image, sigma_cells):
+    """Return ``image`` blurred by a Gaussian of ``sigma_cells`` (zero outside), separably."""
+    if sigma_cells <= 0.0:
+        return image
+    half = max(1, int(math.ceil(4.0 * sigma_cells)))
+    k = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma_cells) ** 2)
+    k /= k.sum()
+    out = np.apply_along_axis(lambda row: np.convolve(row, k, mode='same'), 0, image)
+    return np.apply_along_axis(lambda row: np.convolve(row, k, mode='same'), 1, out)
+
+
+def posterior_offset(trials, capture_radius, residual_std, prior_std, extent):
+    """Return the posterior mean ``(x, y)`` (m) of the offset from ``trials`` (see the module).
+
+    ``trials``: each ``(placed, missed)``, the point the vial went in at and the points whose
+    descents met the rim, each less the aim (m). ``extent``: the offsets considered lie within
+    +-extent per axis.
+    """
+    reach = extent + capture_radius + 4.0 * residual_std
+    n = int(math.ceil(reach / GRID_STEP))
+    axis = np.arange(-n, n + 1) * GRID_STEP
+    x, y = np.meshgrid(axis, axis, indexing='ij')
+    log_post = -(x * x + y * y) / (2.0 * prior_std * prior_std)
+    log_post[(np.abs(x) > extent) | (np.abs(y) > extent)] = -np.inf
+    c2 = capture_radius * capture_radius
+    for placed, missed in trials:
+        region = (x - placed[0]) ** 2 + (y - placed[1]) ** 2 < c2
+        for m in missed:
+            region &= (x - m[0]) ** 2 + (y - m[1]) ** 2 >= c2
+        chance = _gaussian_blur(region.astype(float), residual_std / GRID_STEP)
+        # A trial the model cannot explain (an empty region) is weighed as barely possible,
+        # not as impossible: one odd trial must not empty the posterior.
+        log_post = log_post + np.log(chance + 1e-9)
+    weight = np.exp(log_post - np.max(log_post))
+    total = weight.sum()
+    return float((weight * x).sum() / total), float((weight * y).sum() / total)
+
+
 class AimOffset:
     """The learned offsets of a cell, one per modality, persisted to ``path`` (or not: None)."""
 
     def __init__(self, path=None, window=DEFAULT_WINDOW, prior=DEFAULT_PRIOR,
-                 max_sample=DEFAULT_MAX_SAMPLE, load=True):
+                 max_sample=DEFAULT_MAX_SAMPLE, load=True, method='mean',
+                 capture_radius=DEFAULT_CAPTURE_RADIUS, residual_std=DEFAULT_RESIDUAL_STD,
+                 prior_std=DEFAULT_PRIOR_STD):
         """Load ``path`` when it exists (a missing file: nothing learned yet; ``load`` false:
         start from nothing whatever it holds, as a reset would).
 
@@ -83,6 +147,19 @@ class AimOffset:
         if not (isinstance(max_sample, (int, float)) and math.isfinite(max_sample)
                 and max_sample > 0.0):
             raise ValueError(f'max_sample must be > 0 m, got {max_sample!r}')
+        if method not in METHODS:
+            raise ValueError(f'method must be one of {", ".join(METHODS)}, got {method!r}')
+        for name, value, zero_ok in (('capture_radius', capture_radius, False),
+                                     ('residual_std', residual_std, True),
+                                     ('prior_std', prior_std, False)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value)
+                    and (value > 0.0 or (zero_ok and value == 0.0))):
+                raise ValueError(f'{name} must be a number {">= 0" if zero_ok else "> 0"} m, '
+                                 f'got {value!r}')
+        self.method = method
+        self.capture_radius = float(capture_radius)
+        self.residual_std = float(residual_std)
+        self.prior_std = float(prior_std)
         self.window = window
         self.prior = float(prior)
         self.max_sample = float(max_sample)
@@ -109,8 +186,10 @@ class AimOffset:
         """Return the keys with an estimate, sorted."""
         return sorted(self._estimates)
 
-    def update(self, key, aimed, placed):
+    def update(self, key, aimed, placed, missed=()):
         """Learn from one trial: aimed at ``aimed`` (the detection), placed at ``placed``.
+
+        ``missed``: the points of the trial's descents that met the rim (method 'posterior').
 
         Returns:
             (accepted, message): False with the reason for a sample refused; the file is
@@ -131,11 +210,19 @@ class AimOffset:
             return False, (f'{key}: sample ({1000 * sx:+.2f}, {1000 * sy:+.2f}) mm refused: '
                            f'{1000 * distance:.2f} mm from the aim, beyond '
                            f'{1000 * self.max_sample:.2f} mm')
+        misses = tuple(_finite_pair(m, 'a missed point') for m in missed)
+        misses = tuple((mx - ax, my - ay) for mx, my in misses)
         old = self.estimate(key)
         n = old.samples + 1
-        weight = 1.0 / min(n + self.prior, float(self.window))
-        new = Estimate(x=old.x + weight * (sx - old.x), y=old.y + weight * (sy - old.y),
-                       samples=n)
+        if self.method == 'posterior':
+            trials = (old.trials + (((sx, sy), misses),))[-self.window:]
+            x, y = posterior_offset(trials, self.capture_radius, self.residual_std,
+                                    self.prior_std, self.max_sample)
+            new = Estimate(x=x, y=y, samples=n, trials=trials)
+        else:
+            weight = 1.0 / min(n + self.prior, float(self.window))
+            new = Estimate(x=old.x + weight * (sx - old.x), y=old.y + weight * (sy - old.y),
+                           samples=n)
         self._estimates[key] = new
         self.save()
         return True, (f'{key}: sample ({1000 * sx:+.2f}, {1000 * sy:+.2f}) mm; offset now '
@@ -152,8 +239,7 @@ class AimOffset:
             return
         self.path.parent.mkdir(parents=True, exist_ok=True)
         data = {'version': FILE_VERSION,
-                'offsets': {k: {'x': e.x, 'y': e.y, 'samples': e.samples}
-                            for k, e in sorted(self._estimates.items())}}
+                'offsets': {k: _entry(e) for k, e in sorted(self._estimates.items())}}
         fd, tmp = tempfile.mkstemp(prefix='.aim_offset.', dir=str(self.path.parent))
         try:
             with os.fdopen(fd, 'w') as f:
@@ -166,6 +252,28 @@ class AimOffset:
             if os.path.exists(tmp):
                 os.unlink(tmp)
             raise
+
+
+def _entry(estimate):
+    entry = {'x': estimate.x, 'y': estimate.y, 'samples': estimate.samples}
+    if estimate.trials:
+        entry['trials'] = [{'placed': list(placed), 'missed': [list(m) for m in missed]}
+                           for placed, missed in estimate.trials]
+    return entry
+
+
+def _trials_of(value, where):
+    if not isinstance(value, list):
+        raise ValueError(f'{where}: trials must be a list')
+    trials = []
+    for i, t in enumerate(value):
+        if not isinstance(t, dict) or not isinstance(t.get('missed', []), list):
+            raise ValueError(f'{where}: trials[{i}] is not a mapping of placed and missed')
+        placed = _finite_pair(t.get('placed'), f'{where}: trials[{i}] placed')
+        missed = tuple(_finite_pair(m, f'{where}: trials[{i}] missed')
+                       for m in t.get('missed', []))
+        trials.append((placed, missed))
+    return tuple(trials)
 
 
 def _read(path):
@@ -190,7 +298,9 @@ def _read(path):
         if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
             raise ValueError(f'aim offset file {path}: {key!r} samples must be an integer '
                              f'>= 1, got {samples!r}')
-        out[str(key)] = Estimate(x=x, y=y, samples=samples)
+        trials = _trials_of(entry['trials'], f'aim offset file {path}: {key!r}') \
+            if 'trials' in entry else ()
+        out[str(key)] = Estimate(x=x, y=y, samples=samples, trials=trials)
     return out
 
 
@@ -206,4 +316,6 @@ def learn(learner, outcome):
         return False, f'{outcome.modality}: no sample: the vial was not released as placed'
     if outcome.aim_reference is None or not outcome.descent_points:
         return False, f'{outcome.modality}: no sample: no detected target or no descent'
-    return learner.update(outcome.modality, outcome.aim_reference, outcome.descent_points[-1])
+    # Every descent before the released one met the rim (the guarded loop searched on).
+    return learner.update(outcome.modality, outcome.aim_reference, outcome.descent_points[-1],
+                          outcome.descent_points[:-1])

@@ -70,6 +70,15 @@ NODE_PARAMETERS = {
                          'mean starts from'),
     'aim_offset_max_sample': (aim_offset.DEFAULT_MAX_SAMPLE, 'a sample farther from the aim is '
                               'refused [m]'),
+    'aim_offset_method': ('mean', 'how the offset is learned: mean (of where vials went in) '
+                          'or posterior (from where they went in and where descents met the '
+                          'rim; vial_insertion.aim_offset)'),
+    'aim_offset_capture_radius': (aim_offset.DEFAULT_CAPTURE_RADIUS, 'posterior: the slot\'s '
+                                  'capture radius with this modality [m]'),
+    'aim_offset_residual_std': (aim_offset.DEFAULT_RESIDUAL_STD, 'posterior: a trial\'s own '
+                                'random aim error, per axis [m]'),
+    'aim_offset_prior_std': (aim_offset.DEFAULT_PRIOR_STD, 'posterior: the calibration error '
+                             'expected, per axis [m]'),
 }
 # How often the start-up report names the services still missing [s wall].
 REPORT_PERIOD = 5.0
@@ -135,7 +144,11 @@ class Orchestrator(Node):
         self._aim, self._aim_error = None, None
         self._aim_args = dict(
             path=p['aim_offset_file'] or None, window=p['aim_offset_window'],
-            prior=float(p['aim_offset_prior']), max_sample=float(p['aim_offset_max_sample']))
+            prior=float(p['aim_offset_prior']), max_sample=float(p['aim_offset_max_sample']),
+            method=p['aim_offset_method'],
+            capture_radius=float(p['aim_offset_capture_radius']),
+            residual_std=float(p['aim_offset_residual_std']),
+            prior_std=float(p['aim_offset_prior_std']))
         # A bad parameter stops the start. A file that cannot be read does not: trials with
         # aim.learn_offset are refused (with the reason) until a reset replaces it.
         try:
