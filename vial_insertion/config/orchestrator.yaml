@@ -80,8 +80,8 @@ orchestrator:
       spacing: 0.0025                     # S, the paper's 2.5 mm
       strategy: envelope
       # the paper's; beyond it: coarse_to_fine, and hexagonal (a triangular lattice: with S up to
-      # sqrt(3) times a slot's capture radius it leaves no hole, where the square one needs
-      # sqrt(2): 3.0 mm instead of 2.5 mm for the reference's 1.75 mm, 18 descents to 5.2 mm)
+      # sqrt(3) times a slot's measured capture radius it leaves no hole, where the square one
+      # needs S up to sqrt(2) times it; 18 descents reach sqrt(3) S)
       use_planner: false                  # true: ask /search_planner/plan (the same points)
     aim:
       learn_offset: false
