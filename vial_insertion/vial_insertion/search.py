@@ -38,8 +38,9 @@ within a ring nearest first, ties counter-clockwise from ``+x``, as the square r
 takes a descent within its capture radius ``c`` of its centre; a square lattice leaves no
 point farther than ``S / sqrt(2)`` from anywhere, a triangular one no point farther than
 ``S / sqrt(3)``: covering the plane without holes needs ``S <= sqrt(2) c`` on the square
-lattice, ``S <= sqrt(3) c`` on the triangular one, which then needs ``sqrt(3) / 2 * 2 / 3 =``
-about 0.58 times as many descents for the same area. The bounds, ``V`` and the centre are as
+lattice, ``S <= sqrt(3) c`` on the triangular one, which at those limits has a point per
+``3 c^2 sqrt(3) / 2 = 2.6 c^2`` against the square's ``2 c^2``: 0.77 times as many descents
+for the same area. The bounds, ``V`` and the centre are as
 for the square lattice; a tried position rules out the lattice point within ``S / 2`` of it
 (the disc inscribed in its hexagonal cell).
 
