@@ -95,3 +95,43 @@ def test_stamps_round_trip_and_never_go_back(seconds):
     stamp = stamp_of(seconds)
     assert 0 <= stamp.nanosec < 1_000_000_000
     assert seconds_of(stamp) == pytest.approx(seconds, abs=6e-10)
+
+
+def test_the_gate_is_read_safely_while_heartbeats_arm_and_disarm():
+    # The simulation thread asks what blocks it while executor threads deliver heartbeats; an
+    # unguarded dict read beside those writes raised "dictionary changed size during
+    # iteration" (or a KeyError) and killed a campaign's simulation thread (2026-12-24). Fifty
+    # monitors armed and disarmed in a loop against one reader for 0.5 s, the interpreter
+    # switching threads as often as it can: before the gate took a lock this raised dozens
+    # of times (60 in 1 s, measured).
+    import sys
+    import threading
+    import time
+    gate = LockstepGate()
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    errors, stop = [], time.monotonic() + 0.5
+
+    def churn():
+        k = 0
+        while time.monotonic() < stop:
+            for i in range(50):
+                gate.heartbeat(f'm{i}', 't', k, armed=(k + i) % 2 == 0)
+            k += 1
+    writer = threading.Thread(target=churn)
+    writer.start()
+    reads = 0
+    try:
+        while time.monotonic() < stop:
+            try:
+                gate.published('t', 1e9)
+                gate.blocking()
+                gate.describe_blocking()
+                gate.expire()
+                reads += 1
+            except (RuntimeError, KeyError) as e:
+                errors.append(repr(e))
+    finally:
+        writer.join()
+        sys.setswitchinterval(interval)
+    assert errors == [] and reads > 0, errors[:3]

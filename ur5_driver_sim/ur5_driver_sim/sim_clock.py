@@ -11,6 +11,7 @@ stop the arm and drop it.
 """
 
 import dataclasses
+import threading
 import time
 
 
@@ -65,50 +66,66 @@ class LockstepGate:
     simulation may not step while the newest sample published on a watched topic has not been
     acknowledged by every monitor armed on it: a stop decided on a sample then lands before
     the next physics step, at the same simulated time on any host.
+
+    Thread-safe: heartbeats come from the node's executor threads while the simulation thread
+    asks what blocks it (an unguarded dict read beside a heartbeat's write killed the
+    simulation thread of a campaign on a loaded host, 2026-12-24: "dictionary changed size
+    during iteration").
     """
 
     def __init__(self, timeout=2.0, clock=time.monotonic):
         """``timeout`` [s wall]: a monitor silent for this long while armed is dropped."""
         self.timeout = float(timeout)
         self._clock = clock
+        self._lock = threading.Lock()
         self._armed = {}
         self._published = {}
 
     def heartbeat(self, monitor, topic, stamp, armed):
         """Record that ``monitor`` has processed every sample of ``topic`` up to ``stamp``."""
         key = (monitor, topic)
-        if armed:
-            self._armed[key] = _Monitor(float(stamp), self._clock())
-        else:
-            self._armed.pop(key, None)
+        with self._lock:
+            if armed:
+                self._armed[key] = _Monitor(float(stamp), self._clock())
+            else:
+                self._armed.pop(key, None)
 
     def published(self, topic, stamp):
         """Record that a sample of ``topic`` stamped ``stamp`` was published."""
-        self._published[topic] = float(stamp)
+        with self._lock:
+            self._published[topic] = float(stamp)
 
     @property
     def armed(self):
         """(monitor, topic) pairs currently armed."""
-        return sorted(self._armed)
+        with self._lock:
+            return sorted(self._armed)
+
+    def _blocking(self):
+        return sorted(key for key, m in self._armed.items()
+                      if m.stamp < self._published.get(key[1], -1.0) - 1e-9)
 
     def blocking(self):
         """Armed (monitor, topic) pairs that have not yet acknowledged their newest sample."""
-        return sorted(key for key, m in self._armed.items()
-                      if m.stamp < self._published.get(key[1], -1.0) - 1e-9)
+        with self._lock:
+            return self._blocking()
 
     def describe_blocking(self):
         """Return a text naming each blocking monitor, its newest acknowledgement and sample."""
         now = self._clock()
-        return '; '.join(
-            f"'{monitor}' on {topic}: acknowledged {self._armed[(monitor, topic)].stamp:.3f} s"
-            f' ({now - self._armed[(monitor, topic)].wall:.3f} s ago), newest sample '
-            f'{self._published.get(topic, float("nan")):.3f} s'
-            for monitor, topic in self.blocking()) or 'nothing'
+        with self._lock:
+            return '; '.join(
+                f"'{monitor}' on {topic}: acknowledged {self._armed[(monitor, topic)].stamp:.3f}"
+                f' s ({now - self._armed[(monitor, topic)].wall:.3f} s ago), newest sample '
+                f'{self._published.get(topic, float("nan")):.3f} s'
+                for monitor, topic in self._blocking()) or 'nothing'
 
     def expire(self):
         """Drop and return the armed monitors whose last heartbeat is older than the timeout."""
         now = self._clock()
-        stale = sorted(key for key, m in self._armed.items() if now - m.wall > self.timeout)
-        for key in stale:
-            del self._armed[key]
+        with self._lock:
+            stale = sorted(key for key, m in self._armed.items()
+                           if now - m.wall > self.timeout)
+            for key in stale:
+                del self._armed[key]
         return stale

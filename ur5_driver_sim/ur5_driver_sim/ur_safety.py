@@ -19,6 +19,7 @@
 
 import dataclasses
 import math
+import threading
 
 import numpy as np
 
@@ -123,26 +124,34 @@ def state_violation(tcp_position, force, limits):
 
 
 class MonitorWatchdog:
-    """Armed monitors and the wall time of each one's newest heartbeat."""
+    """Armed monitors and the wall time of each one's newest heartbeat.
+
+    Thread-safe: heartbeats arrive on executor threads while the control loop reads it (the
+    simulation's LockstepGate died of the same unguarded dict once: sim_clock).
+    """
 
     def __init__(self):
+        self._lock = threading.Lock()
         self._armed = {}
 
     def heartbeat(self, monitor, topic, armed, now):
         key = (monitor, topic)
-        if armed:
-            self._armed[key] = now
-        else:
-            self._armed.pop(key, None)
+        with self._lock:
+            if armed:
+                self._armed[key] = now
+            else:
+                self._armed.pop(key, None)
 
     @property
     def armed(self):
-        return sorted(self._armed)
+        with self._lock:
+            return sorted(self._armed)
 
     def silent(self, now, timeout):
         """(monitor, topic, seconds) of every armed monitor silent for more than ``timeout``."""
-        return [(m, t, now - seen) for (m, t), seen in sorted(self._armed.items())
-                if now - seen > timeout]
+        with self._lock:
+            items = sorted(self._armed.items())
+        return [(m, t, now - seen) for (m, t), seen in items if now - seen > timeout]
 
 
 class GuardedTracker:
