@@ -14,6 +14,7 @@ import json
 import math
 import threading
 import time
+import traceback
 
 import numpy as np
 import rclpy
@@ -32,7 +33,7 @@ from std_srvs.srv import Trigger
 from vial_msgs.action import MoveLinear
 from vial_msgs.msg import MonitorHeartbeat, SceneTruth
 from vial_msgs.srv import GetScene, Gripper, ResetScene
-from vial_common.node_main import run_node
+from vial_common.node_main import fail, run_node
 
 from ur5_driver_sim import arm_controller
 from ur5_driver_sim.bridge_messages import camera_info_msg, GRIPPER_STROKE
@@ -328,8 +329,11 @@ class Ur5Bridge(Node):
         except Exception as e:  # noqa: B902 - a dead sim thread must say why, loudly
             if not self._running or not rclpy.ok(context=self.context):
                 return  # Ctrl-C shut the context down under a publish: a normal exit
-            self.get_logger().fatal(f'simulation thread died: {e!r}')
-            raise
+            self.get_logger().fatal(f'simulation thread died: {e!r}\n'
+                                    f'{traceback.format_exc()}')
+            # Without its simulation the bridge answers nothing: it exits (status 1) so that
+            # vial_system and a campaign see it gone, rather than moves that never end.
+            fail(self, f'simulation thread died: {e!r}')
 
     def _stop_arm(self, code, message):
         """Stop the running move (the lock held); the contact log notes when it landed."""

@@ -83,3 +83,31 @@ def test_with_flag_signals_the_close_runs_to_its_end(tmp_path):
 def test_without_it_the_second_signal_cuts_the_close(tmp_path):
     code, marks, output = interrupt_during_close(tmp_path, 'default')
     assert 'close done' not in marks, (code, marks, output)
+
+
+FAILING_NODE = '''
+import threading, time
+import rclpy
+from vial_common.node_main import fail, run_node
+
+def make():
+    node = rclpy.create_node('node_main_fail_test')
+    threading.Thread(target=lambda: (time.sleep(0.5), fail(node, 'its worker died'))).start()
+    return node
+
+run_node(make, 'node_main_fail_test', (), num_threads=2)
+print('not reached')
+'''
+
+
+def test_a_node_that_fails_from_a_thread_exits_1_naming_why():
+    proc = subprocess.Popen([sys.executable, '-c', FAILING_NODE], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        output = proc.communicate(timeout=30)[0].decode(errors='replace')
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+    assert proc.returncode == 1, output
+    assert 'stopped: its worker died' in output and 'not reached' not in output, output

@@ -2,7 +2,11 @@
 
 A node whose constructor raises one of its start errors (a bad parameter, an unreadable
 file) logs ``cannot start: <reason>`` as fatal and exits with status 2: a clear error, not a
-traceback. Ctrl-C (and an external ``rclpy.shutdown``) ends the spin quietly. The order of the
+traceback. Ctrl-C (and an external ``rclpy.shutdown``) ends the spin quietly. A node that
+can no longer serve (a thread of its own died) calls ``fail(node, reason)`` from any thread:
+the spin ends, the node is shut down as on Ctrl-C, ``stopped: <reason>`` is logged as fatal
+and the process exits with status 1, so that whoever started it sees it gone (not a node that
+answers nothing). The order of the
 shutdown matters: the node's own ``close`` first (threads of its own), then the executor (an
 executor still spinning in a thread makes Python abort at exit), then the node, then rclpy.
 
@@ -26,6 +30,17 @@ from vial_common.executors import QueueAwareExecutor
 
 # [s] How long the main thread waits for work before it looks at the signal flag again.
 FLAG_POLL = 0.1
+# The attribute ``fail`` leaves on a node: why it must stop.
+_FATAL = '_vial_fatal_reason'
+
+
+def fail(node, reason):
+    """Stop the node ``run_node`` spins, from any thread: it exits 1 naming ``reason``."""
+    setattr(node, _FATAL, str(reason))
+    try:
+        rclpy.shutdown(context=node.context)
+    except Exception:  # noqa: B902 - already shut down (a Ctrl-C at the same time): fine
+        pass
 
 
 def run_node(make_node, name, start_errors, num_threads, close=None, args=None,
@@ -85,6 +100,10 @@ def run_node(make_node, name, start_errors, num_threads, close=None, args=None,
         if node is not None:
             node.destroy_node()
         shutdown_quietly()
+    reason = getattr(node, _FATAL, None) if node is not None else None
+    if reason:
+        rclpy.logging.get_logger(name).fatal(f'stopped: {reason}')
+        raise SystemExit(1)
 
 
 def shutdown_quietly():
