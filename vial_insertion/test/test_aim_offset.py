@@ -102,7 +102,7 @@ def test_a_file_that_is_not_an_aim_offset_is_an_error_naming_it(tmp_path, text, 
 
 def _outcome(**fields):
     base = dict(modality='force', released=True, success=False, aim_reference=(0.1, 0.2, 0.02),
-                descent_points=((0.1, 0.2), (0.1025, 0.2)))
+                descent_points=((0.1, 0.2), (0.1025, 0.2)), failure_reason='')
     base.update(fields)
     return types.SimpleNamespace(**base)
 
@@ -176,3 +176,29 @@ def test_the_posterior_keeps_its_trials_in_the_file_and_forgets_past_the_window(
 def test_bad_posterior_parameters_are_refused_by_name(kwargs, match):
     with pytest.raises(ValueError, match=match):
         AimOffset(**kwargs)
+
+
+def test_a_search_that_ran_out_tells_the_posterior_where_the_slot_is_not(tmp_path):
+    # Rim hits at the aim and 1.25 mm on each side along x, nothing placed: the posterior
+    # (flat prior within +-5 mm, no random error) loses the hits' discs, symmetric about the
+    # aim, so its mean stays there.
+    exhausted = _outcome(released=False, failure_reason='search_exhausted',
+                         aim_reference=(0.0, 0.0, 0.02),
+                         descent_points=((0.0, 0.0), (0.00125, 0.0), (-0.00125, 0.0)))
+    learner = _posterior(path=tmp_path / 'aim_offset.yaml')
+    accepted, message = aim_offset.learn(learner, exhausted)
+    assert accepted and '3 rim hits, no slot' in message, message
+    assert learner.offset('force') == pytest.approx((0.0, 0.0), abs=2e-5)
+    # Then a success at (0, +1.5) mm: its disc less the three hits' discs, which cut its
+    # lower edge: the mean moves up from 1.5 mm, and stays at x 0.
+    learner.update('force', (0.0, 0.0), (0.0, 0.0015))
+    x, y = learner.offset('force')
+    assert x == pytest.approx(0.0, abs=2e-5) and 0.00155 < y < 0.0019, (x, y)
+    # The file keeps the trial with no placed point, and reads it back.
+    again = _posterior(path=tmp_path / 'aim_offset.yaml')
+    assert again.estimate('force').trials[0][0] is None
+    assert again.offset('force') == pytest.approx((x, y), abs=1e-9)
+    # The mean learns nothing from it; other failures teach neither.
+    mean = AimOffset()
+    assert not aim_offset.learn(mean, exhausted)[0]
+    assert not aim_offset.learn(learner, _outcome(released=False, failure_reason='rim'))[0]

@@ -102,9 +102,9 @@ def _gaussian_blur(image, sigma_cells):
 def posterior_offset(trials, capture_radius, residual_std, prior_std, extent):
     """Return the posterior mean ``(x, y)`` (m) of the offset from ``trials`` (see the module).
 
-    ``trials``: each ``(placed, missed)``, the point the vial went in at and the points whose
-    descents met the rim, each less the aim (m). ``extent``: the offsets considered lie within
-    +-extent per axis.
+    ``trials``: each ``(placed, missed)``, the point the vial went in at (None for a search
+    that ran out: the slot was nowhere it looked) and the points whose descents met the rim,
+    each less the aim (m). ``extent``: the offsets considered lie within +-extent per axis.
     """
     reach = extent + capture_radius + 4.0 * residual_std
     n = int(math.ceil(reach / GRID_STEP))
@@ -114,7 +114,8 @@ def posterior_offset(trials, capture_radius, residual_std, prior_std, extent):
     log_post[(np.abs(x) > extent) | (np.abs(y) > extent)] = -np.inf
     c2 = capture_radius * capture_radius
     for placed, missed in trials:
-        region = (x - placed[0]) ** 2 + (y - placed[1]) ** 2 < c2
+        region = np.ones_like(x, dtype=bool) if placed is None else \
+            (x - placed[0]) ** 2 + (y - placed[1]) ** 2 < c2
         for m in missed:
             region &= (x - m[0]) ** 2 + (y - m[1]) ** 2 >= c2
         chance = _gaussian_blur(region.astype(float), residual_std / GRID_STEP)
@@ -190,6 +191,8 @@ class AimOffset:
         """Learn from one trial: aimed at ``aimed`` (the detection), placed at ``placed``.
 
         ``missed``: the points of the trial's descents that met the rim (method 'posterior').
+        ``placed`` None: a search that ran out, all of its descents ``missed`` (method
+        'posterior' only: the mean has no sample from it).
 
         Returns:
             (accepted, message): False with the reason for a sample refused; the file is
@@ -203,6 +206,13 @@ class AimOffset:
         if not isinstance(key, str) or not key:
             raise ValueError(f'the key must be a non-empty string, got {key!r}')
         ax, ay = _finite_pair(aimed, 'the aimed point')
+        misses = tuple(_finite_pair(m, 'a missed point') for m in missed)
+        misses = tuple((mx - ax, my - ay) for mx, my in misses)
+        if placed is None:
+            if self.method != 'posterior' or not misses:
+                return False, (f'{key}: no sample: a search that ran out teaches only the '
+                               'posterior, from its rim hits')
+            return self._add(key, None, misses, f'{key}: {len(misses)} rim hits, no slot')
         px, py = _finite_pair(placed, 'the placed point')
         sx, sy = px - ax, py - ay
         distance = math.hypot(sx, sy)
@@ -210,22 +220,25 @@ class AimOffset:
             return False, (f'{key}: sample ({1000 * sx:+.2f}, {1000 * sy:+.2f}) mm refused: '
                            f'{1000 * distance:.2f} mm from the aim, beyond '
                            f'{1000 * self.max_sample:.2f} mm')
-        misses = tuple(_finite_pair(m, 'a missed point') for m in missed)
-        misses = tuple((mx - ax, my - ay) for mx, my in misses)
+        return self._add(key, (sx, sy), misses,
+                         f'{key}: sample ({1000 * sx:+.2f}, {1000 * sy:+.2f}) mm')
+
+    def _add(self, key, sample, misses, what):
         old = self.estimate(key)
         n = old.samples + 1
         if self.method == 'posterior':
-            trials = (old.trials + (((sx, sy), misses),))[-self.window:]
+            trials = (old.trials + ((sample, misses),))[-self.window:]
             x, y = posterior_offset(trials, self.capture_radius, self.residual_std,
                                     self.prior_std, self.max_sample)
             new = Estimate(x=x, y=y, samples=n, trials=trials)
         else:
+            sx, sy = sample
             weight = 1.0 / min(n + self.prior, float(self.window))
             new = Estimate(x=old.x + weight * (sx - old.x), y=old.y + weight * (sy - old.y),
                            samples=n)
         self._estimates[key] = new
         self.save()
-        return True, (f'{key}: sample ({1000 * sx:+.2f}, {1000 * sy:+.2f}) mm; offset now '
+        return True, (f'{what}; offset now '
                       f'({1000 * new.x:+.2f}, {1000 * new.y:+.2f}) mm from {n} trial(s)')
 
     def reset(self):
@@ -257,7 +270,8 @@ class AimOffset:
 def _entry(estimate):
     entry = {'x': estimate.x, 'y': estimate.y, 'samples': estimate.samples}
     if estimate.trials:
-        entry['trials'] = [{'placed': list(placed), 'missed': [list(m) for m in missed]}
+        entry['trials'] = [{'placed': None if placed is None else list(placed),
+                            'missed': [list(m) for m in missed]}
                            for placed, missed in estimate.trials]
     return entry
 
@@ -269,7 +283,8 @@ def _trials_of(value, where):
     for i, t in enumerate(value):
         if not isinstance(t, dict) or not isinstance(t.get('missed', []), list):
             raise ValueError(f'{where}: trials[{i}] is not a mapping of placed and missed')
-        placed = _finite_pair(t.get('placed'), f'{where}: trials[{i}] placed')
+        placed = None if t.get('placed') is None else \
+            _finite_pair(t.get('placed'), f'{where}: trials[{i}] placed')
         missed = tuple(_finite_pair(m, f'{where}: trials[{i}] missed')
                        for m in t.get('missed', []))
         trials.append((placed, missed))
@@ -309,10 +324,15 @@ def learn(learner, outcome):
 
     The sample is the intended vial position of the descent the workflow released after, less
     the detected target the trial aimed from (``outcome.aim_reference``). A trial that did not
-    release the vial as placed teaches nothing: where it failed says where the slot is not.
+    release the vial as placed teaches the mean nothing; one whose search ran out tells the
+    posterior where the slot is not (every descent met the rim).
     The truth of a simulation is never read: ``outcome.success`` is not looked at.
     """
     if not outcome.released:
+        if outcome.failure_reason == 'search_exhausted' and outcome.aim_reference is not None:
+            # Every descent met the rim: where the slot is not (the posterior only).
+            return learner.update(outcome.modality, outcome.aim_reference, None,
+                                  outcome.descent_points)
         return False, f'{outcome.modality}: no sample: the vial was not released as placed'
     if outcome.aim_reference is None or not outcome.descent_points:
         return False, f'{outcome.modality}: no sample: no detected target or no descent'
