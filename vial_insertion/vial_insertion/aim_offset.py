@@ -45,6 +45,8 @@ import tempfile
 import numpy as np
 import yaml
 
+from vial_insertion.search import finite_pair
+
 DEFAULT_FILE = '~/.ros/vial_insertion/aim_offset.yaml'
 FILE_VERSION = 1
 DEFAULT_WINDOW = 20
@@ -79,13 +81,12 @@ class Estimate:
 
 
 def _finite_pair(value, what):
+    """Return the (x, y) of a point (a longer one's first two), or ValueError naming it."""
     try:
-        x, y = (float(v) for v in value[:2])
-    except (TypeError, ValueError, IndexError):
-        raise ValueError(f'{what} must be two numbers, got {value!r}') from None
-    if not (math.isfinite(x) and math.isfinite(y)):
-        raise ValueError(f'{what} must be finite, got {value!r}')
-    return x, y
+        items = tuple(value)[:2]
+    except TypeError:
+        raise ValueError(f'{what} must be a pair of numbers, got {value!r}') from None
+    return finite_pair(items, what)
 
 
 def _gaussian_blur(image, sigma_cells):

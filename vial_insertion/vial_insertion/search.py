@@ -220,7 +220,7 @@ def hexagonal_strategy(hx, hy):
         envelope += 1
 
 
-def _finite_pair(value, name):
+def finite_pair(value, name):
     """Return ``value`` as a tuple of two finite floats, or raise ValueError."""
     try:
         items = tuple(value)
@@ -261,7 +261,7 @@ class _Lattice:
     """The validated lattice ``r + S * e`` inside the bounds, shared by the public API."""
 
     def __init__(self, target_xy, spacing, bounds_wh, strategy, max_points):
-        self.r_x, self.r_y = _finite_pair(target_xy, 'target_xy')
+        self.r_x, self.r_y = finite_pair(target_xy, 'target_xy')
         try:
             spacing = float(spacing)
         except (TypeError, ValueError):
@@ -269,7 +269,7 @@ class _Lattice:
         if not math.isfinite(spacing) or spacing <= 0.0:
             raise ValueError(f'spacing must be finite and > 0 (m), got {spacing!r}')
         self.spacing = spacing
-        width, height = _finite_pair(bounds_wh, 'bounds_wh')
+        width, height = finite_pair(bounds_wh, 'bounds_wh')
         if width < 0.0 or height < 0.0:
             raise ValueError(f'bounds_wh must be >= 0 (m), got {(width, height)}')
         if not isinstance(strategy, str) or strategy not in STRATEGIES:
@@ -355,7 +355,7 @@ class _Lattice:
         indices = set()
         for i, item in enumerate(tried):
             xy = (item.x, item.y) if isinstance(item, SearchPoint) else item
-            index = self.index_of(_finite_pair(xy, f'tried[{i}]'))
+            index = self.index_of(finite_pair(xy, f'tried[{i}]'))
             if index is not None:
                 indices.add(index)
         for i, item in enumerate(tried_e):
