@@ -231,3 +231,12 @@ def test_a_failed_shard_fails_the_campaign_naming_it_and_the_rest_is_evaluated(
     assert 'shard(s) 2 failed' in captured.err and '--resume' in captured.err
     assert 'shard 2/3 ended with exit status 3' in captured.out
     assert '4 trials from 2 bag(s)' in captured.out
+
+
+def test_learn_offset_refuses_a_param_it_would_override(tmp_path, capsys):
+    code = campaign.main(['--modalities', 'force', '--trials', '1', '--learn-offset',
+                          '--param', 'orchestrator:aim_offset_file=/tmp/x.yaml',
+                          '--output', str(tmp_path / 'c')])
+    assert code == 2
+    assert "--learn-offset sets the orchestrator's aim_offset_file" in capsys.readouterr().err
+    assert not (tmp_path / 'c').exists()            # refused before anything starts

@@ -491,6 +491,12 @@ def main(argv=None):
                                 'DIGIT for tactile and force_tactile, as in the paper)')
         validate_overrides(args.scenario, overrides)
         params = parse_node_params(args.params)
+        clash = sorted(k for k in params.get('orchestrator', {})
+                       if k in ('aim.learn_offset', 'aim_offset_file'))
+        if args.learn_offset and clash:
+            # --learn-offset sets both; a --param would be overridden in silence.
+            raise CampaignError(f"--learn-offset sets the orchestrator's {' and '.join(clash)} "
+                                'itself (its file in --output): drop the --param')
     except (ValueError, CampaignError) as e:
         print(f'vial_campaign: {e}', file=sys.stderr)
         return 2
