@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from ur5_driver_sim import kinematics
+from ur5_driver_sim.force_mode import ForceModeDescent, ForceModeSettings
 from ur5_driver_sim.trajectory import LinearMove
 from vial_common.transforms import invert_transform
 
@@ -41,6 +42,8 @@ class Limits:
     goal_tolerance: float = 0.0002        # [m] a move succeeds within this of its goal
     settle_time: float = 0.5              # [s] time allowed after the path to reach the goal
     path_check_step: float = 0.005        # [m] reachability is checked at least this densely
+    force_mode: ForceModeSettings = dataclasses.field(default_factory=ForceModeSettings)
+    force_mode_straightness: float = 0.001  # [m] a force-mode goal's xy this near the start
 
 
 class MoveRejected(Exception):
@@ -80,6 +83,7 @@ class ArmController:
         self._rng = rng or np.random.default_rng(0)
         self._repeatability = float(repeatability)
         self._move = None
+        self._force_mode = None     # a running ForceModeDescent (then _move stays None)
         self._t0 = 0.0
         self._q_target = np.asarray(cell.joint_positions(), dtype=float)
         self._pending_code = None
@@ -92,16 +96,26 @@ class ArmController:
     @property
     def busy(self):
         """True while a move runs (including its stop and settling)."""
-        return self._move is not None
+        return self._move is not None or self._force_mode is not None
+
+    @property
+    def force_mode(self):
+        """The running force-mode descent (``force_mode.ForceModeDescent``), else None."""
+        return self._force_mode
 
     def progress(self):
         """Path fraction done of the running move, [0, 1]."""
+        fm = self._force_mode
+        if fm is not None:
+            return float(min(1.0, fm.travel / max(1e-9, fm.start[2, 3] - fm.goal_z)))
         if self._move is None:
             return 1.0
         return float(self._move.progress(self._cell.time - self._t0))
 
     def commanded_speed(self):
         """Tool speed of the planned path now [m/s]."""
+        if self._force_mode is not None:
+            return float(np.linalg.norm(self._force_mode._velocity))
         if self._move is None:
             return 0.0
         return float(self._move.tool_speed(self._cell.time - self._t0))
@@ -129,12 +143,23 @@ class ArmController:
         self._check_path(move)
         return move
 
-    def start(self, goal, speed, acceleration):
-        """Validate and start a move; raise :class:`MoveRejected` when it cannot run."""
+    def start(self, goal, speed, acceleration, force_mode_force=0.0):
+        """Validate and start a move; raise :class:`MoveRejected` when it cannot run.
+
+        ``force_mode_force`` > 0 [N]: a compliant descent in force mode (``force_mode``)
+        straight down to the goal's height at up to ``speed``, pushing with at most that
+        force; the goal must lie straight below the TCP in its orientation.
+        """
         if self.busy:
             raise MoveRejected(ERROR_UNREACHABLE, 'another move is running')
         goal = np.array(goal, dtype=float)
+        if not math.isfinite(force_mode_force) or force_mode_force < 0.0:
+            raise MoveRejected(ERROR_UNREACHABLE, 'force_mode_force must be 0 (position '
+                               f'mode) or a positive force, got {force_mode_force}')
         move = self.validate(goal, speed, acceleration)
+        if force_mode_force > 0.0:
+            self._start_force_mode(goal, speed, acceleration, force_mode_force)
+            return
         if self._repeatability > 0.0:
             # The arm lands near, not exactly on, the commanded pose (UR5 repeatability).
             goal[:3, 3] += self._rng.normal(0.0, self._repeatability, 3)
@@ -149,6 +174,32 @@ class ArmController:
         self._settle_deadline = None
         self.outcome = None
 
+    def _start_force_mode(self, goal, speed, acceleration, force):
+        # From the commanded pose, not the measured one: the servo holds a small steady error,
+        # which commanding the measured pose would add to.
+        q_target = np.asarray(self._cell.joint_targets(), dtype=float)
+        start = kinematics.forward(q_target, tool=self._tool)
+        off = float(np.linalg.norm(goal[:2, 3] - start[:2, 3]))
+        turn = float(np.degrees(np.arccos(np.clip(
+            (np.trace(start[:3, :3].T @ goal[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
+        if off > self.limits.force_mode_straightness or turn > 0.5:
+            raise MoveRejected(
+                ERROR_UNREACHABLE,
+                f'a force-mode move goes straight down in the TCP\'s orientation: the goal is '
+                f'{1000 * off:.1f} mm aside and turned {turn:.1f} deg')
+        try:
+            descent = ForceModeDescent(start, goal[2, 3], force, speed, acceleration,
+                                       self.limits.force_mode)
+        except ValueError as e:
+            raise MoveRejected(ERROR_UNREACHABLE, str(e)) from None
+        self._force_mode = descent
+        self._t0 = self._cell.time
+        self._q_target = q_target
+        self._pending_code = None
+        self._pending_message = ''
+        self._settle_deadline = None
+        self.outcome = None
+
     @property
     def commanding(self):
         """True while the running move's path still moves the joint targets.
@@ -156,17 +207,28 @@ class ArmController:
         False in the settle wait after it (``settle_time``): the target holds still there, and
         an arm pressed on a rim by a stopped move is at rest although the move has not ended.
         """
+        if self._force_mode is not None:
+            return self._force_mode.ended is None
         return self._move is not None and not self._move.is_finished(self._cell.time - self._t0)
 
     @property
     def stopped_by(self):
         """The first stop's message while the running move decelerates to rest, else None."""
-        if self._move is None or self._pending_code is None:
+        if not self.busy or self._pending_code is None:
             return None
         return self._pending_message
 
     def stop(self, code=ERROR_STOPPED, message='stopped by request', deceleration=None):
-        """Decelerate the running move to rest on its line (stopl); False if none runs."""
+        """Decelerate the running move to rest on its line (stopl); False if none runs.
+
+        A force-mode descent (slow, and pushing at most its set force) holds its target at
+        once and ends at the next tick.
+        """
+        if self._force_mode is not None:
+            if self._pending_code is None:
+                self._pending_code = code
+                self._pending_message = message
+            return True
         if self._move is None:
             return False
         decel = deceleration or self.limits.stop_deceleration
@@ -180,10 +242,15 @@ class ArmController:
 
     def before_step(self):
         """Set the joint targets for the coming control period."""
-        if self._move is None:
+        if self._force_mode is not None:
+            if self._pending_code is not None:
+                return                  # stopped: the last target holds
+            pose = self._force_mode.target(self._cell.control_dt)
+        elif self._move is None:
             return
-        t = self._cell.time + self._cell.control_dt - self._t0
-        q = kinematics.inverse_nearest(self._move.pose(t), self._q_target, tool=self._tool)
+        else:
+            pose = self._move.pose(self._cell.time + self._cell.control_dt - self._t0)
+        q = kinematics.inverse_nearest(pose, self._q_target, tool=self._tool)
         if q is None:
             self._abort(ERROR_UNREACHABLE, 'inverse kinematics failed along the path')
             return
@@ -196,8 +263,15 @@ class ArmController:
         self._q_target = q
         self._cell.set_joint_targets(q)
 
-    def after_step(self, external_force):
-        """Check safety and completion after a control period; returns a finished outcome."""
+    def after_step(self, external_force, sensed_force=None):
+        """Check safety and completion after a control period; returns a finished outcome.
+
+        ``external_force`` is the true force on the tool (the protective stop's);
+        ``sensed_force`` the controller's own estimate, which force mode acts on (the true
+        force when None: an ideal sensor).
+        """
+        if self._force_mode is not None:
+            return self._force_mode_step(external_force, sensed_force)
         if self._move is None:
             return None
         if np.linalg.norm(external_force) > self.limits.protective_force:
@@ -223,6 +297,44 @@ class ArmController:
             code, message = ERROR_NONE, 'goal reached'
         return self._finish(code, message)
 
+    def _force_mode_step(self, external_force, sensed_force):
+        fm = self._force_mode
+        force = float(np.linalg.norm(external_force))
+        if force > self.limits.protective_force:
+            return self._finish(ERROR_TRACKING, f'protective stop: TCP force {force:.0f} N '
+                                f'above {self.limits.protective_force:.0f} N')
+        if self._pending_code is not None:
+            return self._finish(self._pending_code, self._pending_message)
+        sensed = external_force if sensed_force is None else sensed_force
+        ended = fm.update(sensed, self._cell.control_dt)
+        tcp = self._cell.tcp_pose()
+        above = float(tcp[2, 3] - fm.goal_z)
+        if ended == 'reached':
+            if self._settle_deadline is None:
+                self._settle_deadline = self._cell.time + self.limits.settle_time
+            if above <= self.limits.goal_tolerance:
+                return self._finish(ERROR_NONE, 'goal height reached in force mode '
+                                    f'({1000 * fm.lateral_travel:.2f} mm of sideways give)')
+            if self._cell.time >= self._settle_deadline:
+                return self._finish(ERROR_TRACKING, f'arm blocked {1000 * above:.1f} mm above '
+                                    f'its goal after {self.limits.settle_time:g} s in force mode')
+        elif ended == 'at_rest':
+            return self._finish(ERROR_STOPPED, f'force mode: at rest against '
+                                f'{fm.sensed[2]:.1f} N (set {fm.force:g} N) '
+                                f'{1000 * above:.2f} mm above the goal, '
+                                f'{1000 * fm.lateral_travel:.2f} mm of sideways give')
+        elif ended == 'drifted':
+            return self._finish(ERROR_TRACKING, f'force mode: pushed '
+                                f'{1000 * fm.lateral_travel:.2f} mm sideways, beyond '
+                                f'{1000 * fm.settings.lateral_limit:g} mm')
+        else:
+            s = fm.settings
+            budget = s.zero_time + 3.0 * (fm.start[2, 3] - fm.goal_z) / fm.speed + 2.0
+            if self._cell.time - self._t0 > budget:
+                return self._finish(ERROR_TRACKING, f'force mode: neither at the goal nor at '
+                                    f'rest after {budget:.1f} s')
+        return None
+
     # Internals -------------------------------------------------------------------------
 
     def _abort(self, code, message):
@@ -233,6 +345,7 @@ class ArmController:
     def _finish(self, code, message):
         self.outcome = MoveOutcome(code, message, self._cell.tcp_pose())
         self._move = None
+        self._force_mode = None
         return self.outcome
 
     def _check_path(self, move):

@@ -322,7 +322,7 @@ class Ur5Bridge(Node):
                     self._arm.before_step()
                     self.cell.control_step()
                     self._publish_state()
-                    self._arm.after_step(self._true_force)
+                    self._arm.after_step(self._true_force, self._sensed_force)
                     if self._contact_log is not None:
                         self._log_contact()
                 self._pacer.wait(self.now())
@@ -430,6 +430,7 @@ class Ur5Bridge(Node):
         force, torque = self.cell.external_wrench()
         self._true_force = force
         f_est, t_est = self._wrench_estimate.estimate(force, torque, q)
+        self._sensed_force = f_est          # what the controller's force mode acts on
         wrench = WrenchStamped()
         wrench.header.stamp = stamp
         wrench.header.frame_id = 'base_link'
@@ -529,7 +530,8 @@ class Ur5Bridge(Node):
                             arm_controller.ERROR_NO_MONITOR,
                             'guarded move refused: no monitor is armed')
                 with self._lock:
-                    self._arm.start(target, goal.speed, goal.acceleration)
+                    self._arm.start(target, goal.speed, goal.acceleration,
+                                    force_mode_force=float(goal.force_mode_force))
                     if goal.guarded and self._contact_log is not None:
                         self._contact_log.begin(self.now(), time.time())
             except (ValueError, arm_controller.MoveRejected) as e:

@@ -661,6 +661,13 @@ class UrscriptBridge(Node):
                 reason = self._not_ready()
                 if reason is not None:
                     raise ur_safety.MoveRefused(ur_safety.ERROR_SAFETY, reason)
+                if goal.force_mode_force != 0.0:
+                    # The controller has force mode (ur-rtde forceMode, command 6), but this
+                    # backend does not drive it yet: refused, never run as a position move.
+                    raise ur_safety.MoveRefused(
+                        ur_safety.ERROR_UNREACHABLE,
+                        f'force mode (force_mode_force {goal.force_mode_force:g} N) is not '
+                        'implemented by the urscript backend; only the mujoco backend has it')
                 target = matrix_of(goal.target)
                 with self._lock:
                     start = self._state.tcp

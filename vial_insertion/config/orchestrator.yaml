@@ -53,6 +53,17 @@ orchestrator:
     force:
       descent_acceleration: 0.1           # the force method's lower acceleration (the paper)
       settle_time: 1.2                    # at rest before zeroing: the monitor's 1 s FIFO + margin
+    compliant:
+      # BEYOND THE PAPER: the compliant modality's descents in the controller's force mode
+      # (modalities/compliant.py; the mujoco backend's ur5_driver_sim/force_mode.py)
+      set_force: 8.0                      # N; peak contact 14-17 N on a rim at 4 mm/s (measured)
+      speed: 0.004                        # below slow_clearance; the common descent speed above
+      slow_clearance: 0.003               # three of the scenario's 1 mm rack-height std
+      search_spacing: 0.00225
+      # a force-mode descent took the vial in from 1.25 mm off a slot's centre 8 times in 8,
+      # 1.5 mm 7 in 8, 1.75 mm 3 in 8 (bench/force_mode_capture.py, 2026-12-24); the
+      # hexagonal lattice at 2.25 mm leaves no point farther than 1.30 mm (S / sqrt(3))
+      search_strategy: hexagonal
     tactile:
       grasp_raise: 0.006
       # BEYOND THE PAPER: the DIGIT modalities grasp the vial 6 mm higher (TCP 4 mm below its

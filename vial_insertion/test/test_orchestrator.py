@@ -405,3 +405,27 @@ def test_a_learned_offset_is_learned_from_a_search_aimed_with_next_and_reset(
     assert yaml.safe_load(aim_file.read_text())['offsets']['force']['samples'] == 2
     answer = ros_client.call(reset, Trigger.Request())
     assert answer.success and yaml.safe_load(aim_file.read_text())['offsets'] == {}
+
+
+def test_the_compliant_modality_inserts_in_force_mode_and_gently(rubber_system, ros_client):
+    # Beyond the paper (modality compliant): its descents in the mujoco backend's force mode,
+    # no monitor zeroed or armed. Scene FACTOR_SEED: the force method's first descent stops on
+    # the rim (test above); the compliant one's rests there at the set force and the search
+    # finds the slot. The truth's peak force stays near the set 8 N, where the force method
+    # presses about 100 N. At factor 0: what is checked is the outcome, not the pace.
+    cell = Cell(ros_client)
+    try:
+        set_real_time_factor(ros_client, 0.0)
+        cell.reset(FACTOR_SEED)
+        phases = []
+        handle = cell.send('compliant', MAX_ATTEMPTS,
+                           feedback=lambda f: phases.append(f.feedback.phase))
+        result = cell.result_of(handle).result.result
+        check_against_truth(result, cell.fresh_truth(_seconds(result.header.stamp) + 0.5))
+    finally:
+        set_real_time_factor(ros_client, 1.0)
+    assert result.success, result.message
+    assert 'zero' not in phases and 'descend' in phases
+    assert result.peak_contact_force < 20.0, result.peak_contact_force
+    print(f'compliant, scene {FACTOR_SEED}: {result.attempts} descents, peak '
+          f'{result.peak_contact_force:.1f} N, {result.runtime:.2f} s')

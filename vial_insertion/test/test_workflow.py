@@ -18,7 +18,7 @@ import yaml
 
 from vial_insertion import search, workflow
 from vial_insertion.workflow import (GRIPPER_CLOSE, GRIPPER_MOVE, GRIPPER_OPEN, MOVE_CANCELED,
-                                     MOVE_NO_MONITOR, MOVE_OK, MOVE_STOPPED)
+                                     MOVE_NO_MONITOR, MOVE_OK, MOVE_STOPPED, MOVE_UNREACHABLE)
 
 CONFIG = workflow.TrialConfig()
 R_Z = CONFIG.rack_height
@@ -149,12 +149,12 @@ class FakeCell:
     def tcp(self):
         return self.T.copy()
 
-    def move(self, target, speed, acceleration, guarded):
+    def move(self, target, speed, acceleration, guarded, force_mode_force=0.0):
         target = np.array(target, dtype=float)
         start = self.T[:3, 3].copy()
         goal = target[:3, 3].copy()
         record = dict(target=target, start=start, speed=speed, acceleration=acceleration,
-                      guarded=guarded, grasped=self.grasped)
+                      guarded=guarded, grasped=self.grasped, force=force_mode_force)
         self.moves.append(record)
         n = len(self.moves)
         if not (0 < speed <= 1.0 and 0 < acceleration <= 2.5):
@@ -178,6 +178,12 @@ class FakeCell:
                 self.violations.append(f'move {n}: sideways with the vial bottom at {low:.4f}')
         if guarded:
             self.descents += 1
+        if force_mode_force > 0.0:
+            if not vertical or goal[2] >= start[2]:
+                # As the mujoco backend: force mode goes straight down only.
+                return self._end(record, MOVE_UNREACHABLE, start, speed, acceleration)
+            return self._force_mode_descent(record, start, goal, speed, acceleration,
+                                            force_mode_force)
         if self.grasped and vertical and goal[2] < start[2]:
             return self._descend(record, start, goal, speed, acceleration, guarded)
         if guarded and self.overshoot:
@@ -215,6 +221,18 @@ class FakeCell:
         self.peak = max(self.peak, 110.0)
         self.slide += height - b_goal
         return self._end(record, MOVE_OK, goal, speed, acceleration)
+
+    def _force_mode_descent(self, record, start, goal, speed, acceleration, force):
+        """The controller's force mode: down to the goal, or at rest on what it meets, pushing
+        with the set force plus an overshoot (here 1.8 times it); no monitor is involved."""
+        if not self.grasped:
+            return self._end(record, MOVE_OK, goal, speed, acceleration)
+        height, kind, slot = self.surface(self.vial_xy())
+        if goal[2] - self.v_h + self.slide >= height:
+            return self._end(record, MOVE_OK, goal, speed, acceleration)
+        self.peak = max(self.peak, 1.8 * force)
+        final = np.array([goal[0], goal[1], height + self.v_h - self.slide])
+        return self._end(record, MOVE_STOPPED, final, speed, acceleration)
 
     def _end(self, record, error, final, speed, acceleration=1.0):
         final = np.asarray(final, dtype=float)
@@ -1164,3 +1182,68 @@ def test_the_posterior_learns_a_fixed_error_closer_than_the_mean(seed):
         ends[method] = (np.hypot(*(np.array(learner.offset('force')) + (0.0014, 0.0010))), first)
     assert ends['posterior'][0] < 0.6 * ends['mean'][0], ends
     assert ends['posterior'][0] < 0.0006 and ends['posterior'][1] >= 16, ends
+
+
+# --- compliant: force-mode descents (beyond the paper) -------------------------------------
+
+def test_compliant_descends_in_force_mode_in_two_moves_with_no_monitor():
+    # Down to compliant.slow_clearance at the descent speed, on at compliant.speed, both in
+    # force mode at the set force; nothing armed, one attempt, placed and released.
+    cell = FakeCell()
+    outcome = run(cell, 'compliant')
+    assert outcome.success and outcome.first_time_success and outcome.attempts == 1, \
+        outcome.message
+    held = dataclasses.replace(CONFIG, vial_grip_height=cell.v_h)
+    forced = [m for m in cell.moves if m['force'] > 0.0]
+    assert [m['force'] for m in forced] == [CONFIG.compliant_set_force] * 2
+    assert [m['target'][2, 3] for m in forced] == pytest.approx(
+        [held.grip_z_for_clearance(CONFIG.compliant_slow_clearance), held.descent_z])
+    assert [m['speed'] for m in forced] == [CONFIG.descent_speed, CONFIG.compliant_speed]
+    assert not any(m['guarded'] for m in cell.moves)
+    assert not [name for name, _ in cell.calls if name.startswith('arm_')]
+    # Only force-mode moves went below the approach height with the vial.
+    assert all(m['force'] > 0.0 for m in cell.moves if m['grasped'] and
+               m['target'][2, 3] < held.approach_z - 1e-6 and m['start'][2] >
+               m['target'][2, 3] + 1e-6)
+    assert outcome.peak_contact_force == 0.0
+
+
+def test_compliant_searches_the_hexagonal_lattice_at_its_own_spacing_after_a_rim_hit():
+    # A 3 mm error (+x): the first descent rests on the rim, the search then walks ring 1 of
+    # the triangular lattice at compliant.search_spacing (2.5 mm), not search.spacing.
+    config = dataclasses.replace(CONFIG, search_spacing=0.004)
+    cell = FakeCell(config, detection_error=(0.003, 0.0))
+    outcome = run(cell, 'compliant', config)
+    assert outcome.success and not outcome.first_time_success, outcome.message
+    r = np.array(slot_xy(cell, 5)) + (0.003, 0.0)
+    expected = [r] + [np.array((p.x, p.y)) for p in _first_points(
+        search.SearchState(tuple(r), CONFIG.compliant_search_spacing, (2 * PITCH, 2 * PITCH),
+                           strategy='hexagonal'), outcome.attempts - 1)]
+    assert np.allclose(outcome.descent_points, expected)
+    # Each rim hit was a force-mode move at rest (MOVE_STOPPED), pushing at the set force.
+    assert outcome.peak_contact_force == pytest.approx(1.8 * CONFIG.compliant_set_force)
+    stopped = [m for m in cell.moves if m['error'] == MOVE_STOPPED]
+    assert len(stopped) == outcome.attempts - 1 and all(m['force'] > 0 for m in stopped)
+
+
+def _first_points(state, n):
+    state.mark_tried(state.target)
+    points = []
+    for _ in range(n):
+        points.append(state.next_point())
+    return points
+
+
+@pytest.mark.parametrize('key, value, words', [
+    ('compliant.set_force', 60.0, 'compliant.set_force'),
+    ('compliant.set_force', 0.0, 'compliant.set_force'),
+    ('compliant.speed', 0.03, 'compliant.speed'),
+    ('compliant.slow_clearance', 0.04, 'compliant.slow_clearance'),
+    ('compliant.search_strategy', 'spiral', 'compliant.search_strategy'),
+])
+def test_bad_compliant_settings_are_refused_naming_the_key(key, value, words):
+    mapping = CONFIG.to_mapping()
+    group, name = key.split('.')
+    mapping[group][name] = value
+    with pytest.raises(ValueError, match=words):
+        workflow.TrialConfig.from_mapping(mapping)

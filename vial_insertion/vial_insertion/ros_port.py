@@ -379,12 +379,16 @@ class RosCellPort:
             raise workflow.PortError(f'{name} failed: {future.exception()!r}')
         return response
 
-    def move(self, target, speed, acceleration, guarded):
-        """Send a MoveLinear goal and wait for its end; cancel it when the trial is cancelled."""
+    def move(self, target, speed, acceleration, guarded, force_mode_force=0.0):
+        """Send a MoveLinear goal and wait for its end; cancel it when the trial is cancelled.
+
+        ``force_mode_force`` > 0: the goal is a force-mode descent (MoveLinear's field).
+        """
         if not self._move.server_is_ready() and not self._move.wait_for_server(timeout_sec=2.0):
             raise workflow.PortError(f'{MOVE_ACTION} is not available (is ur5_bridge running?)')
         goal = MoveLinear.Goal(target=pose_of(target), speed=float(speed),
-                               acceleration=float(acceleration), guarded=bool(guarded))
+                               acceleration=float(acceleration), guarded=bool(guarded),
+                               force_mode_force=float(force_mode_force))
         sent = threading.Event()
         future = self._move.send_goal_async(goal)
         future.add_done_callback(lambda _: sent.set())

@@ -192,6 +192,8 @@ MAX_ACCELERATION = 2.5
 MAX_GRIPPER_WIDTH = 0.085
 MIN_GRIP_FORCE = 20.0
 MAX_GRIP_FORCE = 235.0
+# The largest force-mode set force the mujoco backend accepts (force_mode.ForceModeSettings).
+MAX_SET_FORCE = 50.0
 
 # The source tree's copy; an installed package finds its share/ copy (default_config_path).
 SOURCE_CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
@@ -325,8 +327,12 @@ class CellPort(typing.Protocol):
         """Return the TCP pose now, 4x4 in base_link."""
 
     def move(self, target: np.ndarray, speed: float, acceleration: float,
-             guarded: bool) -> MoveOutcome:
-        """Move the TCP linearly to ``target`` (4x4); on cancel, stop and end MOVE_CANCELED."""
+             guarded: bool, force_mode_force: float = 0.0) -> MoveOutcome:
+        """Move the TCP linearly to ``target`` (4x4); on cancel, stop and end MOVE_CANCELED.
+
+        ``force_mode_force`` > 0: a force-mode descent straight down to the target's height,
+        pushing with at most that force (N); it may end MOVE_STOPPED at rest against it.
+        """
 
     def gripper(self, command: int, width: float, force: float) -> GripperOutcome:
         """Command the gripper (``GRIPPER_*``; width m for GRIPPER_MOVE; force N, 0 default)."""
@@ -549,6 +555,11 @@ CONFIG_KEYS = {
     'force.descent_acceleration': ('force_descent_acceleration',
                                    lambda v, k: _positive(v, k, MAX_ACCELERATION)),
     'force.settle_time': ('force_settle_time', _positive),
+    'compliant.set_force': ('compliant_set_force', lambda v, k: _positive(v, k, MAX_SET_FORCE)),
+    'compliant.speed': ('compliant_speed', lambda v, k: _positive(v, k, MAX_SPEED)),
+    'compliant.slow_clearance': ('compliant_slow_clearance', _non_negative),
+    'compliant.search_spacing': ('compliant_search_spacing', _positive),
+    'compliant.search_strategy': ('compliant_search_strategy', _strategy),
     'tactile.grasp_raise': ('tactile_grasp_raise', _non_negative),
     'tactile.in_hand_correction': ('tactile_in_hand_correction', _boolean),
     'tactile.max_in_hand_offset': ('tactile_max_in_hand_offset', _positive),
@@ -600,6 +611,16 @@ class TrialConfig:
         force_descent_acceleration: the force method's lower descent acceleration.
         force_settle_time: rest before zeroing the force monitor (s); at least the monitor's
             FIFO length (one second in the paper), which this module cannot see.
+        compliant_set_force, compliant_speed: BEYOND THE PAPER, the ``compliant`` modality:
+            its descents run in the controller's force mode (``MoveLinear.force_mode_force``),
+            pushing down with at most ``compliant_set_force`` (N) and giving way sideways, at
+            up to ``descent_speed`` down to ``compliant_slow_clearance`` and ``compliant_speed``
+            (m/s) below it.
+        compliant_slow_clearance: vial bottom above ``r_z`` where its descents slow (m); it
+            must cover the rack-height error (0: one slow move from the approach height).
+        compliant_search_spacing, compliant_search_strategy: its search's ``S`` (m) and order;
+            ``S`` from the capture radius of a force-mode descent
+            (``bench/force_mode_capture.py``).
         grip_force: grip force (N), 0 = the gripper's default.
         release_width: opening that releases the vial (m): wider than the vial, narrow enough
             for the fingers to miss the vials in neighbouring slots.
@@ -658,6 +679,11 @@ class TrialConfig:
     grip_force: float = 60.0
     release_width: float = 0.022
     drop_tolerance: float = 0.002
+    compliant_set_force: float = 8.0
+    compliant_speed: float = 0.004
+    compliant_slow_clearance: float = 0.003
+    compliant_search_spacing: float = 0.00225
+    compliant_search_strategy: str = 'hexagonal'
     tactile_grasp_raise: float = 0.006
     tactile_in_hand_correction: bool = True
     tactile_max_in_hand_offset: float = 0.008
@@ -693,6 +719,13 @@ class TrialConfig:
         if self.slow_descent_speed > self.descent_speed:
             raise ValueError(f'motion.slow_descent_speed ({self.slow_descent_speed}) must not '
                              f'exceed motion.descent_speed ({self.descent_speed})')
+        if self.compliant_slow_clearance >= self.approach_clearance:
+            raise ValueError(
+                f'compliant.slow_clearance ({self.compliant_slow_clearance}) must be below '
+                f'heights.approach_clearance ({self.approach_clearance}), where descents start')
+        if self.compliant_speed > self.descent_speed:
+            raise ValueError(f'compliant.speed ({self.compliant_speed}) must not exceed '
+                             f'motion.descent_speed ({self.descent_speed})')
         if self.release_width <= self.vial_diameter:
             raise ValueError(f'gripper.release_width ({self.release_width}) must exceed '
                              f'vial.diameter ({self.vial_diameter})')
@@ -1076,7 +1109,8 @@ class InsertContext:
         """Return the 4x4 TCP pose at ``(x, y, z)`` in the grasp orientation."""
         return pose_matrix((x, y, z), self.config.grasp_rotation)
 
-    def move(self, target, speed, acceleration, what, guarded=False, allow_early=False):
+    def move(self, target, speed, acceleration, what, guarded=False, allow_early=False,
+             force_mode_force=0.0):
         """Send one linear move and check what it left behind.
 
         Refuses a target below the safety height (before sending); disarms every monitor
@@ -1093,7 +1127,11 @@ class InsertContext:
                        f'safety height {self.config.safety_z:.4f} m')
         if not guarded:
             self.disarm_all()
-        outcome = self.port.move(target, speed, acceleration, guarded)
+        if force_mode_force > 0.0:
+            outcome = self.port.move(target, speed, acceleration, guarded,
+                                     force_mode_force=force_mode_force)
+        else:
+            outcome = self.port.move(target, speed, acceleration, guarded)
         if outcome.error == MOVE_CANCELED:
             self.abort(FAILURE_CANCELED, f'cancelled while moving {what}')
         if outcome.error in (MOVE_UNREACHABLE, MOVE_NO_MONITOR) or \
@@ -1126,7 +1164,7 @@ class InsertContext:
         self.lift_to(self.config.approach_z, 'up to the approach height')
         self.move_to((xy[0], xy[1], self.config.approach_z), 'to the approach point')
 
-    def descend(self, xy, guarded, acceleration, point=None):
+    def descend(self, xy, guarded, acceleration, point=None, force_mode_force=0.0):
         """Make one descent (an attempt) at TCP ``xy`` from the approach height.
 
         ``point`` is the intended vial position when it differs from the TCP's (an in-hand
@@ -1134,7 +1172,9 @@ class InsertContext:
         aborted on: judging it is the modality's part. With ``slow_approach_clearance`` set, a
         guarded descent is two guarded moves, the monitors armed through both: down to that
         clearance at ``descent_speed`` and on at ``slow_descent_speed``; a stop in the first
-        ends the descent there.
+        ends the descent there. With ``force_mode_force`` > 0 (the ``compliant`` modality) it
+        is two force-mode moves, down to ``compliant_slow_clearance`` at ``descent_speed`` and
+        on at ``compliant_speed``, ended by the controller itself at rest on what it met.
         """
         if self.attempts >= self.max_attempts:
             self.abort(FAILURE_SEARCH_EXHAUSTED,
@@ -1162,19 +1202,26 @@ class InsertContext:
         self.descent_points.append(point)
         c = self.config
         speed = c.descent_speed
-        if guarded and c.slow_approach_clearance > 0.0:
+        slow = c.compliant_slow_clearance if force_mode_force > 0.0 else \
+            (c.slow_approach_clearance if guarded else 0.0)
+        if slow > 0.0:
             outcome = self.move(
-                self.pose(xy[0], xy[1], c.grip_z_for_clearance(c.slow_approach_clearance)),
+                self.pose(xy[0], xy[1], c.grip_z_for_clearance(slow)),
                 speed, acceleration, f'down to the slow approach (attempt {self.attempts})',
-                guarded=True, allow_early=True)
+                guarded=guarded, allow_early=True, force_mode_force=force_mode_force)
             if outcome.error != MOVE_OK:
                 grip_z = float(np.asarray(outcome.final_pose)[2, 3])
                 return Descent(outcome=outcome, grip_z=grip_z, placed=c.placed(grip_z),
                                point=point)
+            # A force-mode move's sideways give carries on into the next one.
+            xy = self.tcp_position()[:2] if force_mode_force > 0.0 else xy
+        if force_mode_force > 0.0:
+            speed = c.compliant_speed
+        elif slow > 0.0:
             speed = c.slow_descent_speed
         outcome = self.move(self.pose(xy[0], xy[1], c.descent_z), speed, acceleration,
                             f'down (attempt {self.attempts})', guarded=guarded,
-                            allow_early=True)
+                            allow_early=True, force_mode_force=force_mode_force)
         grip_z = float(np.asarray(outcome.final_pose)[2, 3])
         return Descent(outcome=outcome, grip_z=grip_z, placed=self.config.placed(grip_z),
                        point=point)
@@ -1213,18 +1260,21 @@ class InsertContext:
         """Return the TCP position that puts the camera straight above ``xy`` for a close-up."""
         return tuple(float(c) for c in self.config.close_up_tcp(xy))
 
-    def new_search(self):
+    def new_search(self, spacing=None, strategy=None):
         """Return the search around the detected target, bounded by the detection's bounds.
 
         Its ``next_point()`` returns the next SearchPoint (None when the search left its
         bounds); the configuration chooses this process's SearchState or the planner node.
+        ``spacing`` and ``strategy`` default to ``search.spacing`` and ``search.strategy``.
         """
         c = self.config
+        spacing = c.search_spacing if spacing is None else spacing
+        strategy = c.search_strategy if strategy is None else strategy
         xy = (self.target[0], self.target[1])
         bounds = (self.detection.bound_width, self.detection.bound_height)
         if c.search_use_planner:
-            return _PortSearch(self.port, xy, bounds, c.search_spacing, c.search_strategy)
-        return SearchState(xy, c.search_spacing, bounds, strategy=c.search_strategy)
+            return _PortSearch(self.port, xy, bounds, spacing, strategy)
+        return SearchState(xy, spacing, bounds, strategy=strategy)
 
     # Steps of the trial ----------------------------------------------------------------
 

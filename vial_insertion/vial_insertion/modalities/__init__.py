@@ -5,7 +5,8 @@ this package is imported here, so a new modality is a new module and nothing els
 workflow (``vial_insertion.workflow``) finds it by its ``name``.
 
 Modules: ``visual`` (the paper's baseline), ``force`` and ``tactile`` (the paper's multi-modal
-methods), ``force_tactile`` (both stop signals at once, the paper's future work); ``guarded``
+methods), ``force_tactile`` (both stop signals at once, the paper's future work), ``compliant``
+(force-mode descents, beyond the paper); ``guarded``
 holds what the three guarded methods share (the descend, assess, search loop).
 """
 

@@ -52,6 +52,16 @@ class GuardedModality(Modality):
         """Return the stop events of the descent just made (a list of workflow.StopEvent)."""
         raise NotImplementedError
 
+    def descend(self, ctx, tcp_xy, point):
+        """Make the descent (an attempt) onto ``point`` with the TCP above ``tcp_xy``; return
+        the ``workflow.Descent``. A guarded descent by default, with the monitors armed."""
+        return ctx.descend(tcp_xy, guarded=True, acceleration=self.descent_acceleration(ctx),
+                           point=point)
+
+    def new_search(self, ctx):
+        """Return the search after the first rim hit: ``ctx.new_search()`` by default."""
+        return ctx.new_search()
+
     def place_above(self, ctx, point):
         """Bring the TCP to the approach height for a descent onto ``point``; return its xy.
 
@@ -72,8 +82,7 @@ class GuardedModality(Modality):
                     message=f'on the rim after {ctx.attempts} attempts, the attempt limit')
             tcp_xy = self.place_above(ctx, point)
             self.prepare_descent(ctx)
-            descent = ctx.descend(tcp_xy, guarded=True,
-                                  acceleration=self.descent_acceleration(ctx), point=point)
+            descent = self.descend(ctx, tcp_xy, point)
             ctx.disarm_all()
             events = list(self.read_events(ctx))
             ctx.note_events(events)
@@ -81,7 +90,7 @@ class GuardedModality(Modality):
             if verdict is not None:
                 return verdict
             if search is None:
-                search = ctx.new_search()
+                search = self.new_search(ctx)
             search.mark_tried(point)
             nxt = search.next_point()
             if nxt is None:
