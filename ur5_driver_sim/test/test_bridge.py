@@ -220,6 +220,33 @@ def test_bad_move_goals_are_refused_with_a_reason(cell, case):
     assert cell.move(_offset(home, dz=0.01), SPEED, ACCEL).success
 
 
+@pytest.mark.parametrize('case, expected', [
+    ('aside', 'straight down'), ('up', 'goes down'), ('too_hard', 'set force'),
+    ('negative', 'force_mode_force')])
+def test_bad_force_mode_goals_are_refused_with_a_reason(cell, case, expected):
+    # Force mode (ur5_driver_sim.force_mode) descends straight down, pushing at most 50 N.
+    home = cell.tcp_matrix()
+    force = {'too_hard': 60.0, 'negative': -1.0}.get(case, 8.0)
+    target = {'aside': _offset(home, dx=0.005, dz=-0.01), 'up': _offset(home, dz=0.01)}.get(
+        case, _offset(home, dz=-0.01))
+    handle = cell.send_move(target, 0.005, 0.1, force_mode_force=force)
+    result = cell.result_of(handle).result
+    assert not result.success and result.message.startswith('move refused'), result.message
+    assert expected in result.message, result.message
+    assert cell.move(_offset(home, dz=0.01), SPEED, ACCEL).success
+
+
+def test_a_force_mode_descent_in_free_air_reaches_its_goal_after_zeroing(cell):
+    # Nothing below: 0.5 s held still to zero the estimate, then 10 mm at the 5 mm/s limit.
+    home = cell.tcp_matrix()
+    start = cell.scene().header.stamp
+    result = cell.move(_offset(home, dz=-0.01), 0.005, 0.1, force_mode_force=8.0)
+    assert result.success and 'force mode' in result.message, result.message
+    assert result.final_pose.position.z == pytest.approx(home[2, 3] - 0.01, abs=0.0003)
+    elapsed = seconds_of(cell.scene().header.stamp) - seconds_of(start)
+    assert elapsed >= 0.5 + 0.01 / 0.005
+
+
 def test_second_move_while_running_is_rejected(cell):
     home = cell.tcp_matrix()
     first = cell.send_move(_offset(home, dx=0.1), SPEED, ACCEL)

@@ -33,7 +33,7 @@ OWN_CELL = ('test_a_protective_stop_aborts_the_move_and_nothing_resumes',
             'test_a_lagging_stream_stops_the_move',
             'test_a_program_stopped_at_rest_is_uploaded_again_and_nothing_moves',
             'test_a_gripper_that_does_not_activate_keeps_everything_still')
-ERROR_NONE, ERROR_STOPPED, ERROR_TRACKING, ERROR_NO_MONITOR = 0, 1, 4, 5
+ERROR_NONE, ERROR_STOPPED, ERROR_UNREACHABLE, ERROR_TRACKING, ERROR_NO_MONITOR = 0, 1, 3, 4, 5
 
 
 def start_bridge(nodes, host, **params):
@@ -86,14 +86,15 @@ class Arm:
         assert self.tcp is not None, 'no /ur5/tcp_pose'
         return self.tcp.pose
 
-    def send(self, dz=0.0, dx=0.0, speed=0.05, acceleration=0.5, guarded=False):
+    def send(self, dz=0.0, dx=0.0, speed=0.05, acceleration=0.5, guarded=False,
+             force_mode_force=0.0):
         target = self.pose()
         from copy import deepcopy
         target = deepcopy(target)
         target.position.z += dz
         target.position.x += dx
         goal = MoveLinear.Goal(target=target, speed=speed, acceleration=acceleration,
-                               guarded=guarded)
+                               guarded=guarded, force_mode_force=force_mode_force)
         handle = self.ros.wait_future(self.move_client.send_goal_async(goal), 20, 'goal')
         assert handle.accepted
         return handle
@@ -165,6 +166,16 @@ class TestOneCell:
     def test_a_goal_over_the_speed_cap_is_refused(self, shared, ros_client):
         result = Arm(ros_client).move(dz=0.01, speed=0.5)
         assert not result.success and 'max_tool_speed' in result.message
+
+    def test_a_force_mode_move_is_refused_and_nothing_moves(self, shared, ros_client):
+        # Force mode is the mujoco backend's only (ur5_driver_sim.force_mode): here it is
+        # refused with the reason, never run as a position move.
+        arm = Arm(ros_client)
+        z0 = arm.pose().position.z
+        result = arm.move(dz=-0.01, speed=0.004, force_mode_force=8.0)
+        assert not result.success and result.error_code == ERROR_UNREACHABLE
+        assert 'force mode' in result.message and 'urscript backend' in result.message
+        assert arm.pose().position.z == pytest.approx(z0, abs=0.0002)
 
     def test_a_guarded_move_without_a_monitor_is_refused(self, shared, ros_client):
         result = Arm(ros_client).move(dz=-0.01, guarded=True)

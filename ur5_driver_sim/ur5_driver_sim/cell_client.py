@@ -136,20 +136,25 @@ class CellClient:
         return self._wait(self._stop.call_async(Trigger.Request()), timeout, '/ur5/stop')
 
     def send_move(self, target, speed, acceleration, guarded=False, feedback=None,
-                  timeout=30.0):
-        """Send a move goal (a 4x4 matrix or a Pose); return its handle (None if rejected)."""
+                  timeout=30.0, force_mode_force=0.0):
+        """Send a move goal (a 4x4 matrix or a Pose); return its handle (None if rejected).
+
+        ``force_mode_force`` > 0: a force-mode descent (MoveLinear's field).
+        """
         if not isinstance(target, Pose):
             target = pose_msg(np.asarray(target, dtype=float))
         goal = MoveLinear.Goal(target=target,
                                speed=float(speed), acceleration=float(acceleration),
-                               guarded=guarded)
+                               guarded=guarded, force_mode_force=float(force_mode_force))
         handle = self._wait(self._move.send_goal_async(goal, feedback_callback=feedback),
                             timeout, 'move_linear goal')
         return handle if handle.accepted else None
 
-    def move(self, target, speed, acceleration, guarded=False, timeout=120.0):
+    def move(self, target, speed, acceleration, guarded=False, timeout=120.0,
+             force_mode_force=0.0):
         """Move linearly and wait; return the MoveLinear result (raise if rejected)."""
-        handle = self.send_move(target, speed, acceleration, guarded)
+        handle = self.send_move(target, speed, acceleration, guarded,
+                                force_mode_force=force_mode_force)
         if handle is None:
             raise CellClientError('move_linear goal rejected')
         return self._wait(handle.get_result_async(), timeout, 'move_linear').result
