@@ -237,14 +237,14 @@ def test_bad_force_mode_goals_are_refused_with_a_reason(cell, case, expected):
 
 
 def test_a_force_mode_descent_in_free_air_reaches_its_goal_after_zeroing(cell):
-    # Nothing below: 0.5 s held still to zero the estimate, then 10 mm at the 5 mm/s limit.
+    # Nothing below: 0.25 s held still to zero the estimate, then 10 mm at the 5 mm/s limit.
     home = cell.tcp_matrix()
     start = cell.scene().header.stamp
     result = cell.move(_offset(home, dz=-0.01), 0.005, 0.1, force_mode_force=8.0)
     assert result.success and 'force mode' in result.message, result.message
     assert result.final_pose.position.z == pytest.approx(home[2, 3] - 0.01, abs=0.0003)
     elapsed = seconds_of(cell.scene().header.stamp) - seconds_of(start)
-    assert elapsed >= 0.5 + 0.01 / 0.005
+    assert elapsed >= 0.25 + 0.01 / 0.005
 
 
 def test_second_move_while_running_is_rejected(cell):

@@ -47,10 +47,10 @@ def test_in_free_space_it_holds_still_to_zero_then_goes_down_at_the_speed_limit(
     descent = ForceModeDescent(start_pose(), START_Z - 0.010, 8.0, 0.005, 0.1)
     ended, t, _, poses = run(descent, nothing)
     assert ended == 'reached'
-    zero_ticks = int(round(0.5 / DT))
+    zero_ticks = int(round(0.25 / DT))
     assert all(p[2, 3] == START_Z for p in poses[:zero_ticks])
-    # 10 mm at 5 mm/s after a 50 ms ramp at 0.1 m/s^2: 2.025 s, plus the 0.5 s zeroing.
-    assert t == pytest.approx(0.5 + 0.010 / 0.005 + 0.005 / 0.1 / 2, abs=2 * DT)
+    # 10 mm at 5 mm/s after a 50 ms ramp at 0.1 m/s^2: 2.025 s, plus the 0.25 s zeroing.
+    assert t == pytest.approx(0.25 + 0.010 / 0.005 + 0.005 / 0.1 / 2, abs=2 * DT)
     steps = np.diff([p[2, 3] for p in poses[zero_ticks:]])
     assert -steps.min() == pytest.approx(0.005 * DT, rel=1e-6)
 

@@ -21,7 +21,7 @@ the mujoco backend's version of the one use the cell makes of it, a compliant de
 The sensed wrench is the controller's own estimate (``wrench_model``: on a CB3 from joint
 currents, 3.6 N of noise per axis at 125 Hz and a pose-dependent offset). Like URScript's
 ``zero_ftsensor()`` before ``force_mode``, the descent first holds still for ``zero_time`` and
-takes the mean of the estimate then as zero (0.5 s, 62 samples: 0.46 N of error per axis
+takes the mean of the estimate then as zero (0.25 s, 31 samples: 0.65 N of error per axis
 where one sample would leave 3.6 N, which the lateral gain would turn into a steady drift),
 and low-pass filters it (``filter_time``) before the admittance.
 
@@ -49,7 +49,7 @@ import numpy as np
 class ForceModeSettings:
     """The force mode's tuning; see the module docstring."""
 
-    zero_time: float = 0.5          # [s] held still, the estimate's mean taken as zero
+    zero_time: float = 0.25         # [s] held still, the estimate's mean taken as zero
     filter_time: float = 0.02       # [s] first-order low-pass of the sensed force
     gain: float = 0.0005            # [m/s per N] vertical admittance, at least speed / force
     lateral_gain: float = 0.0005    # [m/s per N] sideways admittance; 0 holds x, y

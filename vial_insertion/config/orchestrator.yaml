@@ -57,8 +57,11 @@ orchestrator:
       # BEYOND THE PAPER: the compliant modality's descents in the controller's force mode
       # (modalities/compliant.py; the mujoco backend's ur5_driver_sim/force_mode.py)
       set_force: 8.0                      # N; peak contact 14-17 N on a rim at 4 mm/s (measured)
-      speed: 0.004                        # below slow_clearance; the common descent speed above
+      speed: 0.004                        # from slow_clearance to slow_depth
       slow_clearance: 0.003               # three of the scenario's 1 mm rack-height std
+      slow_depth: 0.003
+      # slow from slow_clearance above r_z to slow_depth below it, where the lead-in is met;
+      # at the descent speed above and below (a vial that deep is in the hole)
       search_spacing: 0.00225
       # a force-mode descent took the vial in from 1.25 mm off a slot's centre 8 times in 8,
       # 1.5 mm 7 in 8, 1.75 mm 3 in 8 (bench/force_mode_capture.py, 2026-12-24); the

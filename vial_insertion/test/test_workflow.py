@@ -1186,19 +1186,22 @@ def test_the_posterior_learns_a_fixed_error_closer_than_the_mean(seed):
 
 # --- compliant: force-mode descents (beyond the paper) -------------------------------------
 
-def test_compliant_descends_in_force_mode_in_two_moves_with_no_monitor():
-    # Down to compliant.slow_clearance at the descent speed, on at compliant.speed, both in
-    # force mode at the set force; nothing armed, one attempt, placed and released.
+def test_compliant_descends_in_force_mode_in_three_moves_with_no_monitor():
+    # Down to compliant.slow_clearance at the descent speed, at compliant.speed to
+    # compliant.slow_depth below r_z, on at the descent speed, all in force mode at the set
+    # force; nothing armed, one attempt, placed and released.
     cell = FakeCell()
     outcome = run(cell, 'compliant')
     assert outcome.success and outcome.first_time_success and outcome.attempts == 1, \
         outcome.message
     held = dataclasses.replace(CONFIG, vial_grip_height=cell.v_h)
     forced = [m for m in cell.moves if m['force'] > 0.0]
-    assert [m['force'] for m in forced] == [CONFIG.compliant_set_force] * 2
+    assert [m['force'] for m in forced] == [CONFIG.compliant_set_force] * 3
     assert [m['target'][2, 3] for m in forced] == pytest.approx(
-        [held.grip_z_for_clearance(CONFIG.compliant_slow_clearance), held.descent_z])
-    assert [m['speed'] for m in forced] == [CONFIG.descent_speed, CONFIG.compliant_speed]
+        [held.grip_z_for_clearance(CONFIG.compliant_slow_clearance),
+         held.grip_z_for_clearance(-CONFIG.compliant_slow_depth), held.descent_z])
+    assert [m['speed'] for m in forced] == [CONFIG.descent_speed, CONFIG.compliant_speed,
+                                            CONFIG.descent_speed]
     assert not any(m['guarded'] for m in cell.moves)
     assert not [name for name, _ in cell.calls if name.startswith('arm_')]
     # Only force-mode moves went below the approach height with the vial.
@@ -1239,6 +1242,7 @@ def _first_points(state, n):
     ('compliant.set_force', 0.0, 'compliant.set_force'),
     ('compliant.speed', 0.03, 'compliant.speed'),
     ('compliant.slow_clearance', 0.04, 'compliant.slow_clearance'),
+    ('compliant.slow_depth', 0.01, 'compliant.slow_depth'),
     ('compliant.search_strategy', 'spiral', 'compliant.search_strategy'),
 ])
 def test_bad_compliant_settings_are_refused_naming_the_key(key, value, words):
@@ -1247,3 +1251,19 @@ def test_bad_compliant_settings_are_refused_naming_the_key(key, value, words):
     mapping[group][name] = value
     with pytest.raises(ValueError, match=words):
         workflow.TrialConfig.from_mapping(mapping)
+
+
+@pytest.mark.parametrize('clearance, depth, legs', [
+    (0.0, 0.003, 2), (0.003, 0.0, 2), (0.0, 0.0, 1)])
+def test_compliant_drops_a_zero_slow_boundary(clearance, depth, legs):
+    config = dataclasses.replace(CONFIG, compliant_slow_clearance=clearance,
+                                 compliant_slow_depth=depth)
+    cell = FakeCell(config)
+    outcome = run(cell, 'compliant', config)
+    assert outcome.success, outcome.message
+    forced = [m for m in cell.moves if m['force'] > 0.0]
+    assert len(forced) == legs
+    # The slow speed is kept where the lead-in is met, whichever boundary went.
+    assert CONFIG.compliant_speed in [m['speed'] for m in forced]
+    assert forced[-1]['target'][2, 3] == pytest.approx(
+        dataclasses.replace(config, vial_grip_height=cell.v_h).descent_z)

@@ -558,6 +558,7 @@ CONFIG_KEYS = {
     'compliant.set_force': ('compliant_set_force', lambda v, k: _positive(v, k, MAX_SET_FORCE)),
     'compliant.speed': ('compliant_speed', lambda v, k: _positive(v, k, MAX_SPEED)),
     'compliant.slow_clearance': ('compliant_slow_clearance', _non_negative),
+    'compliant.slow_depth': ('compliant_slow_depth', _non_negative),
     'compliant.search_spacing': ('compliant_search_spacing', _positive),
     'compliant.search_strategy': ('compliant_search_strategy', _strategy),
     'tactile.grasp_raise': ('tactile_grasp_raise', _non_negative),
@@ -616,8 +617,10 @@ class TrialConfig:
             pushing down with at most ``compliant_set_force`` (N) and giving way sideways, at
             up to ``descent_speed`` down to ``compliant_slow_clearance`` and ``compliant_speed``
             (m/s) below it.
-        compliant_slow_clearance: vial bottom above ``r_z`` where its descents slow (m); it
-            must cover the rack-height error (0: one slow move from the approach height).
+        compliant_slow_clearance, compliant_slow_depth: vial bottom above and below ``r_z``
+            between which its descents go slow (m), the rest at ``descent_speed``; both must
+            cover the rack-height error (0: slow from the approach height, or to the descent
+            target). A vial that went that deep is in the hole, past every lead-in.
         compliant_search_spacing, compliant_search_strategy: its search's ``S`` (m) and order;
             ``S`` from the capture radius of a force-mode descent
             (``bench/force_mode_capture.py``).
@@ -682,6 +685,7 @@ class TrialConfig:
     compliant_set_force: float = 8.0
     compliant_speed: float = 0.004
     compliant_slow_clearance: float = 0.003
+    compliant_slow_depth: float = 0.003
     compliant_search_spacing: float = 0.00225
     compliant_search_strategy: str = 'hexagonal'
     tactile_grasp_raise: float = 0.006
@@ -723,6 +727,10 @@ class TrialConfig:
             raise ValueError(
                 f'compliant.slow_clearance ({self.compliant_slow_clearance}) must be below '
                 f'heights.approach_clearance ({self.approach_clearance}), where descents start')
+        if self.compliant_slow_depth >= self.descent_depth:
+            raise ValueError(
+                f'compliant.slow_depth ({self.compliant_slow_depth}) must be above '
+                f'heights.descent_depth ({self.descent_depth}), the descent target')
         if self.compliant_speed > self.descent_speed:
             raise ValueError(f'compliant.speed ({self.compliant_speed}) must not exceed '
                              f'motion.descent_speed ({self.descent_speed})')
@@ -1173,8 +1181,10 @@ class InsertContext:
         guarded descent is two guarded moves, the monitors armed through both: down to that
         clearance at ``descent_speed`` and on at ``slow_descent_speed``; a stop in the first
         ends the descent there. With ``force_mode_force`` > 0 (the ``compliant`` modality) it
-        is two force-mode moves, down to ``compliant_slow_clearance`` at ``descent_speed`` and
-        on at ``compliant_speed``, ended by the controller itself at rest on what it met.
+        is up to three force-mode moves, at ``descent_speed`` down to
+        ``compliant_slow_clearance``, at ``compliant_speed`` to ``compliant_slow_depth`` below
+        ``r_z`` and at ``descent_speed`` on to the target, each ended by the controller itself:
+        at its goal, or at rest on what it met (which ends the descent).
         """
         if self.attempts >= self.max_attempts:
             self.abort(FAILURE_SEARCH_EXHAUSTED,
@@ -1200,31 +1210,38 @@ class InsertContext:
         self.check()
         self.attempts += 1
         self.descent_points.append(point)
-        c = self.config
-        speed = c.descent_speed
-        slow = c.compliant_slow_clearance if force_mode_force > 0.0 else \
-            (c.slow_approach_clearance if guarded else 0.0)
-        if slow > 0.0:
-            outcome = self.move(
-                self.pose(xy[0], xy[1], c.grip_z_for_clearance(slow)),
-                speed, acceleration, f'down to the slow approach (attempt {self.attempts})',
-                guarded=guarded, allow_early=True, force_mode_force=force_mode_force)
+        for z, speed, what in self._descent_legs(guarded, force_mode_force):
+            outcome = self.move(self.pose(xy[0], xy[1], z), speed, acceleration,
+                                f'{what} (attempt {self.attempts})', guarded=guarded,
+                                allow_early=True, force_mode_force=force_mode_force)
             if outcome.error != MOVE_OK:
-                grip_z = float(np.asarray(outcome.final_pose)[2, 3])
-                return Descent(outcome=outcome, grip_z=grip_z, placed=c.placed(grip_z),
-                               point=point)
+                break
             # A force-mode move's sideways give carries on into the next one.
             xy = self.tcp_position()[:2] if force_mode_force > 0.0 else xy
-        if force_mode_force > 0.0:
-            speed = c.compliant_speed
-        elif slow > 0.0:
-            speed = c.slow_descent_speed
-        outcome = self.move(self.pose(xy[0], xy[1], c.descent_z), speed, acceleration,
-                            f'down (attempt {self.attempts})', guarded=guarded,
-                            allow_early=True, force_mode_force=force_mode_force)
         grip_z = float(np.asarray(outcome.final_pose)[2, 3])
         return Descent(outcome=outcome, grip_z=grip_z, placed=self.config.placed(grip_z),
                        point=point)
+
+    def _descent_legs(self, guarded, force_mode_force):
+        """Return the descent's moves as (TCP z, speed, what), top to bottom."""
+        c = self.config
+        if force_mode_force > 0.0:
+            legs = [(c.grip_z_for_clearance(c.compliant_slow_clearance), c.descent_speed,
+                     'down to the slow approach'),
+                    (c.grip_z_for_clearance(-c.compliant_slow_depth), c.compliant_speed,
+                     'slowly past the rim'),
+                    (c.descent_z, c.descent_speed, 'down')]
+            # A zero clearance or depth drops that boundary (the slow part reaches it).
+            if c.compliant_slow_clearance == 0.0:
+                legs = legs[1:]
+            if c.compliant_slow_depth == 0.0:
+                legs = legs[:-2] + [(c.descent_z, c.compliant_speed, 'down')]
+            return legs
+        if guarded and c.slow_approach_clearance > 0.0:
+            return [(c.grip_z_for_clearance(c.slow_approach_clearance), c.descent_speed,
+                     'down to the slow approach'),
+                    (c.descent_z, c.slow_descent_speed, 'down')]
+        return [(c.descent_z, c.descent_speed, 'down')]
 
     # Sensing ---------------------------------------------------------------------------
 
