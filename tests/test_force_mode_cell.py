@@ -65,6 +65,7 @@ def descend_off_centre(cell, offset):
         sensed, _ = estimate.estimate(force, torque, cell.joint_positions())
         arm.after_step(force, sensed)
         peak = max(peak, cell.truth()['contact_force'])
+    descend_off_centre.arm = arm
     return arm.outcome, peak, rack_top
 
 
@@ -90,6 +91,36 @@ def test_a_centred_vial_goes_in_without_touching(cell):
     assert outcome.code == arm_controller.ERROR_NONE, outcome.message
     assert cell.truth()['vial_pose'][2, 3] < rack_top - 0.002
     assert peak < 1.0
+
+
+def test_a_leg_that_follows_another_keeps_its_zero_and_a_position_move_clears_it(cell):
+    outcome, _, _ = descend_off_centre(cell, (0.0, 0.0))
+    assert outcome.code == arm_controller.ERROR_NONE, outcome.message
+    arm = descend_off_centre.arm
+    here = arm_controller.kinematics.forward(cell.joint_targets(), cell.tool_transform())
+    lower = here.copy()
+    lower[2, 3] -= 0.002
+    arm.start(lower, SPEED, 0.1, force_mode_force=SET_FORCE)
+    assert arm.force_mode.zeroed          # pushing from its first period: no 0.25 s hold
+    while arm.busy:
+        arm.before_step()
+        cell.control_step()
+        arm.after_step(cell.external_wrench()[0])
+    assert arm.outcome.code == arm_controller.ERROR_NONE, arm.outcome.message
+    up = lower.copy()
+    up[2, 3] += 0.004
+    arm.start(up, 0.01, 0.1)
+    while arm.busy:
+        arm.before_step()
+        cell.control_step()
+        arm.after_step(cell.external_wrench()[0])
+    arm.start(lower, SPEED, 0.1, force_mode_force=SET_FORCE)
+    assert not arm.force_mode.zeroed      # after a position move it zeroes again
+    arm.stop()
+    arm.before_step()
+    cell.control_step()
+    arm.after_step(cell.external_wrench()[0])
+    assert not arm.busy
 
 
 @pytest.mark.parametrize('angle_deg', [17, 197])

@@ -130,3 +130,15 @@ def test_bad_settings_and_a_non_finite_force_sample_are_refused():
     descent = ForceModeDescent(start_pose(), START_Z - 0.01, 8.0, 0.005, 0.1)
     with pytest.raises(ValueError, match='not finite'):
         descent.update((0.0, math.nan, 0.0), DT)
+
+
+def test_a_kept_zero_skips_the_hold_and_is_used_as_given():
+    descent = ForceModeDescent(start_pose(), START_Z - 0.004, 8.0, 0.005, 0.1,
+                               zero=(1.0, 2.0, 3.0))
+    assert descent.zeroed and list(descent.zero_value) == [1.0, 2.0, 3.0]
+    first = descent.target(DT)
+    assert first[2, 3] < START_Z      # moving from the first period
+    ended, *_ = run(descent, nothing, offset=(1.0, 2.0, 3.0))
+    assert ended == 'reached' and descent.lateral_travel == 0.0
+    with pytest.raises(ValueError, match='zero'):
+        ForceModeDescent(start_pose(), START_Z - 0.004, 8.0, 0.005, 0.1, zero=(0, math.inf, 0))

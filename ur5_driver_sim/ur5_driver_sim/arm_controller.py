@@ -44,6 +44,8 @@ class Limits:
     path_check_step: float = 0.005        # [m] reachability is checked at least this densely
     force_mode: ForceModeSettings = dataclasses.field(default_factory=ForceModeSettings)
     force_mode_straightness: float = 0.001  # [m] a force-mode goal's xy this near the start
+    force_mode_zero_age: float = 5.0      # [s] a force-mode move this soon after another keeps
+    # its zero (the next leg of one descent), unless a position move came between
 
 
 class MoveRejected(Exception):
@@ -84,6 +86,7 @@ class ArmController:
         self._repeatability = float(repeatability)
         self._move = None
         self._force_mode = None     # a running ForceModeDescent (then _move stays None)
+        self._kept_zero = None      # (zero, cell time) of the last force-mode move's end
         self._t0 = 0.0
         self._q_target = np.asarray(cell.joint_positions(), dtype=float)
         self._pending_code = None
@@ -160,6 +163,7 @@ class ArmController:
         if force_mode_force > 0.0:
             self._start_force_mode(goal, speed, acceleration, force_mode_force)
             return
+        self._kept_zero = None      # the arm moves by position: the next force mode zeroes
         if self._repeatability > 0.0:
             # The arm lands near, not exactly on, the commanded pose (UR5 repeatability).
             goal[:3, 3] += self._rng.normal(0.0, self._repeatability, 3)
@@ -187,9 +191,13 @@ class ArmController:
                 ERROR_UNREACHABLE,
                 f'a force-mode move goes straight down in the TCP\'s orientation: the goal is '
                 f'{1000 * off:.1f} mm aside and turned {turn:.1f} deg')
+        zero = None
+        if self._kept_zero is not None and \
+                self._cell.time - self._kept_zero[1] <= self.limits.force_mode_zero_age:
+            zero = self._kept_zero[0]
         try:
             descent = ForceModeDescent(start, goal[2, 3], force, speed, acceleration,
-                                       self.limits.force_mode)
+                                       self.limits.force_mode, zero=zero)
         except ValueError as e:
             raise MoveRejected(ERROR_UNREACHABLE, str(e)) from None
         self._force_mode = descent
@@ -345,6 +353,11 @@ class ArmController:
     def _finish(self, code, message):
         self.outcome = MoveOutcome(code, message, self._cell.tcp_pose())
         self._move = None
+        if self._force_mode is not None and code == ERROR_NONE and \
+                self._force_mode.zero_value is not None:
+            self._kept_zero = (self._force_mode.zero_value, self._cell.time)
+        else:
+            self._kept_zero = None
         self._force_mode = None
         return self.outcome
 

@@ -32,6 +32,11 @@ down a lead-in is not at rest), or with the TCP pushed more than
 ``lateral_limit`` sideways (``drifted``). What that means for the move is the caller's
 (``arm_controller``).
 
+A descent that follows another at once (the same straight line down, no position move
+between: ``ArmController`` decides) keeps that one's zero, as a UR's zero lasts until
+``zero_ftsensor`` is called again; the estimate's offset depends on the pose, and a few
+millimetres down it has not moved.
+
 Gains and times are ours, set in the simulated reference cell (``bench/force_mode_capture.py``:
 a 15 mm vial on the 0.75 mm lead-in of a 17 mm hole taken up to 1.5 mm off the centre, at
 most about 15 N of peak contact force with 8 N set). A real controller tunes its own (the UR
@@ -80,8 +85,12 @@ class ForceModeDescent:
     the environment's force on the tool) of that period.
     """
 
-    def __init__(self, start, goal_z, force, speed, acceleration, settings=None):
-        """Validate and set up the descent; ValueError for a bad request."""
+    def __init__(self, start, goal_z, force, speed, acceleration, settings=None, zero=None):
+        """Validate and set up the descent; ValueError for a bad request.
+
+        ``zero`` (3,) [N]: a zero taken before (``zero_value`` of the descent just ended), kept
+        instead of holding still for a new one.
+        """
         self.settings = settings or ForceModeSettings()
         self.settings.check()
         start = np.array(start, dtype=float)
@@ -108,6 +117,11 @@ class ForceModeDescent:
         self._zero_sum = np.zeros(3)
         self._zero_n = 0
         self._zero = None
+        if zero is not None:
+            zero = np.asarray(zero, dtype=float).reshape(3)
+            if not np.all(np.isfinite(zero)):
+                raise ValueError('the kept force zero is not finite')
+            self._zero = zero.copy()
         self._filtered = np.zeros(3)
         self._velocity = np.zeros(3)
         self._elapsed = 0.0
@@ -119,6 +133,11 @@ class ForceModeDescent:
     def zeroed(self):
         """True once the zeroing hold is over and the descent pushes."""
         return self._zero is not None
+
+    @property
+    def zero_value(self):
+        """The zero [N] (3,) the descent took or was given; None while it is still taking it."""
+        return None if self._zero is None else self._zero.copy()
 
     @property
     def sensed(self):
