@@ -167,15 +167,35 @@ class TestOneCell:
         result = Arm(ros_client).move(dz=0.01, speed=0.5)
         assert not result.success and 'max_tool_speed' in result.message
 
-    def test_a_force_mode_move_is_refused_and_nothing_moves(self, shared, ros_client):
-        # Force mode is the mujoco backend's only (ur5_driver_sim.force_mode): here it is
-        # refused with the reason, never run as a position move.
+    def test_a_force_mode_descent_runs_on_the_controller_and_ends_at_its_goal(
+            self, shared, ros_client):
+        # The controller's force mode (forceMode, forceModeStop): in free air it goes down at
+        # the goal's speed to the goal height; the next leg, at once, keeps the offset read at
+        # rest before the first; a leg aside or too hard is refused before anything is sent.
+        standin, _ = shared
         arm = Arm(ros_client)
+        standin.request('commands')
         z0 = arm.pose().position.z
-        result = arm.move(dz=-0.01, speed=0.004, force_mode_force=8.0)
-        assert not result.success and result.error_code == ERROR_UNREACHABLE
-        assert 'force mode' in result.message and 'urscript backend' in result.message
-        assert arm.pose().position.z == pytest.approx(z0, abs=0.0002)
+        t0 = time.monotonic()
+        result = arm.move(dz=-0.008, speed=0.008, force_mode_force=8.0)
+        assert result.error_code == ERROR_NONE and result.success, result.message
+        assert 'force mode' in result.message
+        assert result.final_pose.position.z == pytest.approx(z0 - 0.008, abs=0.0005)
+        assert time.monotonic() - t0 > 0.008 / 0.008
+        result = arm.move(dz=-0.004, speed=0.008, force_mode_force=8.0)
+        assert result.error_code == ERROR_NONE, result.message
+        names = [c[1] for c in standin.request('commands')['commands']]
+        assert names.count('forceMode') == 2, names
+        assert 'zeroFtSensor' not in names          # a one-sample zero: the bridge reads its own
+        assert names.count('forceModeStop') == 2, names
+        for kwargs, words in ((dict(dx=0.005, dz=-0.01), 'straight down'),
+                              (dict(dz=-0.01, force_mode_force=60.0), 'set force'),
+                              (dict(dz=0.01), 'goes down')):
+            kwargs = dict(dict(speed=0.008, force_mode_force=8.0), **kwargs)
+            result = arm.move(**kwargs)
+            assert not result.success and result.error_code == ERROR_UNREACHABLE
+            assert words in result.message, result.message
+        assert arm.move(dz=0.012).success
 
     def test_a_guarded_move_without_a_monitor_is_refused(self, shared, ros_client):
         result = Arm(ros_client).move(dz=-0.01, guarded=True)

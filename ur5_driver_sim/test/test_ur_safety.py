@@ -431,3 +431,54 @@ def test_path_fraction_of_a_free_move():
     assert ur_safety.path_fraction(start, goal, pose_from_ur_vector(
         [-0.4, -0.1, 0.30, math.pi, 0.0, 0.0])) == 1.0          # overshoot clamps
     assert ur_safety.path_fraction(start, start, goal) == 1.0   # a move of no length
+
+
+# --- force mode on the controller: what the bridge refuses and how it ends a descent -------
+
+def test_a_force_mode_goal_must_be_straight_down_and_within_the_set_force_range():
+    start = _pose_at(0.1, 0.2, 0.06)
+    ur_safety.check_force_mode(start, _pose_at(0.1, 0.2, 0.05), 8.0)
+    for goal, force, words in ((_pose_at(0.1, 0.203, 0.05), 8.0, 'straight down'),
+                               (_pose_at(0.1, 0.2, 0.07), 8.0, 'goes down'),
+                               (_pose_at(0.1, 0.2, 0.05), 0.0, 'set force'),
+                               (_pose_at(0.1, 0.2, 0.05), 51.0, 'set force')):
+        with pytest.raises(ur_safety.MoveRefused, match=words):
+            ur_safety.check_force_mode(start, goal, force)
+
+
+def _watch_until_end(watch, zs, forces, dt=0.008, lateral=0.0):
+    t = 0.0
+    for z, f in zip(zs, forces):
+        t += dt
+        ended = watch.update(_pose_at(0.1 + lateral * t, 0.2, z), np.array([0.0, 0.0, f]), t)
+        if ended is not None:
+            return ended, t
+    return None, t
+
+
+def test_the_watch_ends_a_descent_at_its_goal_at_rest_on_a_rim_sideways_or_late():
+    start = _pose_at(0.1, 0.2, 0.06)
+    n = 400
+    # Free air at 5 mm/s down to the goal 10 mm below.
+    zs = [0.06 - 0.005 * 0.008 * k for k in range(n)]
+    ended, t = _watch_until_end(ur_safety.ForceModeWatch(start, 0.05, 8.0, 0.005, 0.0),
+                                zs, [0.0] * n)
+    assert ended == 'reached' and t == pytest.approx(2.0, abs=0.03)
+    # On a rim 2 mm down, pushing with the set force: at rest after the 0.3 s window.
+    zs = [max(0.058, z) for z in zs]
+    forces = [8.0 if z == 0.058 else 0.0 for z in zs]
+    ended, t = _watch_until_end(ur_safety.ForceModeWatch(start, 0.05, 8.0, 0.005, 0.0),
+                                zs, forces)
+    assert ended == 'at_rest' and t == pytest.approx(0.4 + 0.3, abs=0.03)
+    # At rest but hardly pushing (something held it, not the contact): not a rest on a rim.
+    ended, _ = _watch_until_end(ur_safety.ForceModeWatch(start, 0.05, 8.0, 0.005, 0.0),
+                                zs, [1.0] * n)
+    assert ended is None
+    # Pushed sideways at 10 mm/s: beyond 3 mm after 0.3 s.
+    ended, t = _watch_until_end(ur_safety.ForceModeWatch(start, 0.05, 8.0, 0.005, 0.0),
+                                [0.06] * n, [0.0] * n, lateral=0.01)
+    assert ended == 'drifted' and t == pytest.approx(0.3, abs=0.02)
+    # Stuck with no force: out of time after three times the descent plus 2 s.
+    ended, t = _watch_until_end(ur_safety.ForceModeWatch(start, 0.05, 8.0, 0.005, 0.0),
+                                [0.06] * 2000, [0.0] * 2000)
+    assert ended == 'timeout' and t == pytest.approx(3 * 2.0 + 2.0, abs=0.02)

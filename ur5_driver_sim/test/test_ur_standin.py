@@ -20,6 +20,8 @@ rtde_receive = pytest.importorskip('rtde_receive')
 # What each implemented branch of the uploaded script must do (a URScript call in its body).
 BRANCH_MARKERS = {
     controller.CMD_MOVEL: 'movel(pose, a=acceleration, v=velocity)',
+    controller.CMD_FORCE_MODE: 'global force_thrd = run force_thread()',
+    controller.CMD_FORCE_MODE_STOP: 'end_force_mode()',
     controller.CMD_ZERO_FT: 'zero_ftsensor()',
     controller.CMD_SPEEDL: 'speed_type = 0',
     controller.CMD_SPEED_STOP: 'kill speed_thrd',
@@ -100,4 +102,31 @@ def test_a_movel_and_a_speed_move_run_on_the_cell_and_are_recorded(standin, clie
     assert names[-3:] == ['moveL', 'speedL', 'speedStop']
     movel = [c for c in done['commands'] if c[1] == 'moveL'][-1][2]
     assert movel['speed'] == pytest.approx(0.1) and movel['acceleration'] == pytest.approx(0.5)
+    assert done['unsupported'] == []
+
+
+def test_force_mode_pushes_down_at_its_speed_limit_until_force_mode_stop(standin, clients):
+    # In free air the controller's force mode moves along the set force at the limit of the
+    # compliant axis (the stand-in runs the mujoco backend's law): 4 mm/s down for 1 s, less
+    # the ramp; forceModeStop holds the arm there.
+    control, receive = clients
+    assert control.zeroFtSensor()
+    time.sleep(0.1)
+    z0 = receive.getActualTCPPose()[2]
+    # Zeroed on one sample, the reading has up to several newtons of error: pushing with 20 N
+    # takes that out of the question here.
+    assert control.forceMode([0.0] * 6, [1, 1, 1, 0, 0, 0], [0.0, 0.0, -20.0, 0.0, 0.0, 0.0],
+                             2, [0.004, 0.004, 0.004, 0.05, 0.05, 0.05])
+    time.sleep(1.0)
+    assert control.forceModeStop()
+    time.sleep(0.2)
+    z1 = receive.getActualTCPPose()[2]
+    assert 0.0025 < z0 - z1 < 0.0045, z0 - z1
+    time.sleep(0.3)
+    assert receive.getActualTCPPose()[2] == pytest.approx(z1, abs=1e-4)
+    done = standin.request('commands')
+    names = [c[1] for c in done['commands']]
+    assert names[-3:] == ['zeroFtSensor', 'forceMode', 'forceModeStop'], names[-4:]
+    args = [c for c in done['commands'] if c[1] == 'forceMode'][-1][2]
+    assert args['selection'] == [1, 1, 1, 0, 0, 0] and args['wrench'][2] == -20.0
     assert done['unsupported'] == []

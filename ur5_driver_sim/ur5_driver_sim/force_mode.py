@@ -85,11 +85,14 @@ class ForceModeDescent:
     the environment's force on the tool) of that period.
     """
 
-    def __init__(self, start, goal_z, force, speed, acceleration, settings=None, zero=None):
+    def __init__(self, start, goal_z, force, speed, acceleration, settings=None, zero=None,
+                 ends=True):
         """Validate and set up the descent; ValueError for a bad request.
 
         ``zero`` (3,) [N]: a zero taken before (``zero_value`` of the descent just ended), kept
-        instead of holding still for a new one.
+        instead of holding still for a new one. ``ends`` False: never end by itself (a
+        controller's force mode, which runs until its client stops it); ``goal_z`` may then be
+        far below.
         """
         self.settings = settings or ForceModeSettings()
         self.settings.check()
@@ -126,6 +129,7 @@ class ForceModeDescent:
         self._velocity = np.zeros(3)
         self._elapsed = 0.0
         self._window = collections.deque()
+        self._ends = bool(ends)
         self.peak_sensed = 0.0      # [N] largest filtered upward force after zeroing
         self.ended = None           # None while running; 'reached', 'at_rest' or 'drifted'
 
@@ -198,6 +202,8 @@ class ForceModeDescent:
         alpha = dt / (s.filter_time + dt)
         self._filtered += alpha * (f - self._zero - self._filtered)
         self.peak_sensed = max(self.peak_sensed, float(self._filtered[2]))
+        if not self._ends:
+            return None
         if self._pose[2, 3] <= self.goal_z + 1e-12:
             self.ended = 'reached'
         elif self.lateral_travel > s.lateral_limit:

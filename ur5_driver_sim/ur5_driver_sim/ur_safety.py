@@ -15,6 +15,11 @@
   every RTDE cycle from the planned trapezoidal path (``trajectory.LinearMove``) with a
   proportional correction of the position error, so that the monitors can stop it at any
   instant (``speedStop``) and it ends on the goal when nobody does.
+- :func:`check_force_mode` and :class:`ForceModeWatch`: a force-mode descent (``MoveLinear``
+  ``force_mode_force``) is the controller's ``force_mode``, which runs until its client stops
+  it; the bridge refuses one that is not straight down or pushes too hard, and ends it from
+  the RTDE samples as the mujoco backend's ``force_mode.ForceModeDescent`` ends itself: at the
+  goal height, at rest against the set force, pushed too far sideways, or out of time.
 """
 
 import dataclasses
@@ -24,6 +29,7 @@ import threading
 import numpy as np
 
 from ur5_driver_sim import arm_controller
+from ur5_driver_sim.force_mode import ForceModeSettings
 from ur5_driver_sim.trajectory import LinearMove
 from vial_common.transforms import rotation_vector_from_matrix
 
@@ -193,3 +199,74 @@ def path_fraction(start, goal, now):
         return 1.0
     done = float(np.dot(now[:3, 3] - start[:3, 3], goal[:3, 3] - start[:3, 3])) / total ** 2
     return min(1.0, max(0.0, done))
+
+
+# [m], [deg]: a force-mode goal must lie this near straight below the TCP, in its orientation
+# (the mujoco backend's arm_controller.Limits.force_mode_straightness and its 0.5 deg).
+FORCE_MODE_STRAIGHTNESS = 0.001
+FORCE_MODE_TURN = 0.5
+
+
+def check_force_mode(start, goal, force, settings=None):
+    """Refuse (MoveRefused, ERROR_UNREACHABLE) a force-mode goal that is not a descent straight
+    down from ``start`` in its orientation, or whose set force is out of (0, max_force]."""
+    settings = settings or ForceModeSettings()
+    if not (math.isfinite(force) and 0.0 < force <= settings.max_force):
+        raise MoveRefused(ERROR_UNREACHABLE, f'force mode set force must be in (0, '
+                          f'{settings.max_force:g}] N, got {force:g} N')
+    off = float(np.linalg.norm(goal[:2, 3] - start[:2, 3]))
+    turn = math.degrees(float(np.linalg.norm(rotation_vector_from_matrix(
+        start[:3, :3].T @ goal[:3, :3]))))
+    if off > FORCE_MODE_STRAIGHTNESS or turn > FORCE_MODE_TURN:
+        raise MoveRefused(ERROR_UNREACHABLE, "a force-mode move goes straight down in the TCP's "
+                          f'orientation: the goal is {1000 * off:.1f} mm aside and turned '
+                          f'{turn:.1f} deg')
+    if goal[2, 3] >= start[2, 3]:
+        raise MoveRefused(ERROR_UNREACHABLE, f'a force-mode descent goes down: goal z '
+                          f'{goal[2, 3]:.4f} m is not below the start {start[2, 3]:.4f} m')
+
+
+class ForceModeWatch:
+    """Ends a controller force-mode descent from RTDE samples (no rclpy).
+
+    ``update(tcp, force, now)`` with each sample's TCP pose (4x4), its force reading less the
+    zero's residual (N, base_link: the environment's force on the tool) and the wall time;
+    returns None while the descent goes on, else ``'reached'`` (the TCP at the goal height),
+    ``'at_rest'`` (it moved less than ``rest_travel`` over ``rest_time`` pushing at least half
+    the set force), ``'drifted'`` (pushed more than ``lateral_limit`` sideways) or
+    ``'timeout'`` (neither within three times the descent at the speed limit, plus 2 s).
+    """
+
+    def __init__(self, start, goal_z, force, speed, now, settings=None):
+        """Watch a descent from ``start`` (4x4) to ``goal_z`` begun at wall time ``now``."""
+        self.settings = settings or ForceModeSettings()
+        self.start = np.array(start, dtype=float)
+        self.goal_z = float(goal_z)
+        self.force = float(force)
+        self.began = float(now)
+        self.budget = 3.0 * (self.start[2, 3] - self.goal_z) / float(speed) + 2.0
+        self._window = []
+        self.last_force = 0.0
+        self.lateral = 0.0
+
+    def update(self, tcp, force, now):
+        """Take a sample; return how the descent ended, or None."""
+        s = self.settings
+        p = np.asarray(tcp, dtype=float)[:3, 3]
+        self.last_force = float(force[2])
+        self.lateral = float(np.linalg.norm(p[:2] - self.start[:2, 3]))
+        if p[2] <= self.goal_z + 1e-4:
+            return 'reached'
+        if self.lateral > s.lateral_limit:
+            return 'drifted'
+        self._window.append((now, p.copy()))
+        while self._window and now - self._window[0][0] > s.rest_time:
+            self._window.pop(0)
+        span = np.ptp(np.array([q for _, q in self._window]), axis=0)
+        if now - self.began >= s.rest_time and self._window[0][0] <= now - 0.9 * s.rest_time \
+                and float(np.linalg.norm(span)) < s.rest_travel \
+                and self.last_force >= 0.5 * self.force:
+            return 'at_rest'
+        if now - self.began > self.budget:
+            return 'timeout'
+        return None

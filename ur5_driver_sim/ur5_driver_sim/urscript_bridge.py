@@ -10,6 +10,16 @@ How a move runs:
 
 - unguarded: ``moveL`` (asynchronous) to the goal; the controller plans it; cancel or
   ``/ur5/stop`` is ``stopL``.
+- force mode (``force_mode_force`` > 0, straight down): at rest, the mean of the force reading
+  over ``force_mode.ForceModeSettings.zero_time`` (its static offset: a CB3's estimate is
+  several newtons off, and ``zeroFtSensor`` zeroes on one sample, 3.6 N of noise), then
+  ``forceMode`` in the base frame, x, y and z compliant, its wrench set so that the true
+  contact pushes back with the force and nothing sideways (the offset carried in the
+  setpoint), at up to the goal's speed;
+  the bridge ends it from the samples (``ur_safety.ForceModeWatch``: the goal height, at rest
+  against the force, pushed aside, out of time) with ``forceModeStop`` (the script's
+  ``end_force_mode`` and ``stopl(10)``). A leg that follows one that reached its goal (within
+  5 s, no other move between) keeps that zero, as the controller does.
 - guarded: a ``speedL`` towards the goal, re-commanded on every RTDE cycle from the planned
   path (``ur_safety.GuardedTracker``); the monitors stop it through ``/ur5/stop``, which is
   ``speedStop`` (the uploaded control script's ``stopL`` does not end a speed move). On a
@@ -57,6 +67,7 @@ from ur5_driver_sim import ur_safety
 from ur5_driver_sim.bridge_messages import GRIPPER_FORCE, GRIPPER_SPEED
 from ur5_driver_sim.bridge_messages import accept_one_move, CommandSlot, serve_gripper
 from ur5_driver_sim.bridge_messages import matrix_of, pose_msg
+from ur5_driver_sim.force_mode import ForceModeSettings
 from vial_common.transforms import pose_from_ur_vector, rotation_angle_between
 from vial_common.transforms import ur_vector_from_pose
 
@@ -77,6 +88,9 @@ SAFETY_OK = (1, 2)            # normal and reduced mode let the arm move
 RUNTIME_PLAYING = 2
 JOINT_NAMES = kinematics.JOINT_NAMES
 AT_REST_SPEED = 0.001              # [m/s] a stop has ended below this tool speed
+FORCE_MODE_TYPE = 2                # force_mode type 2: the force frame is the task frame
+FORCE_MODE_ROTATION_LIMIT = 0.05   # [rad] deviation allowed about the non-compliant axes
+FORCE_ZERO_AGE = 5.0               # [s] a force-mode leg this soon after one keeps its zero
 GOAL_TOLERANCE = 0.0005            # [m] a moveL has reached its goal within this
 # [s] RTDE data this old refuses a new goal: the arm's pose is not known. Longer than
 # rtde_timeout (which stops a running move): a loaded host may delay a sample at rest.
@@ -115,8 +129,10 @@ class RobotState:
 class ActiveMove:
     """The move in progress and how it ended."""
 
-    def __init__(self, guarded, target, tracker=None, start=None):
+    def __init__(self, guarded, target, tracker=None, start=None, force=None):
         self.guarded = guarded
+        self.force = force         # a ur_safety.ForceModeWatch for a force-mode descent
+        self.residual = np.zeros(3)    # [N] the zeroed reading's mean at rest
         self.start = start
         self.target = target
         self.tracker = tracker
@@ -192,6 +208,7 @@ class UrscriptBridge(Node):
         self._finger_width = float('nan')
         self._tcp_mismatch = None
         self._move = None
+        self._kept_force_zero = None    # (residual, wall time) of the last force-mode leg
         self._move_slot = CommandSlot()     # one move goal at a time
         self._watchdog = ur_safety.MonitorWatchdog()
         self._running = True
@@ -554,6 +571,25 @@ class UrscriptBridge(Node):
                     and not self._command_lock.locked():
                 self._end(move, *move.stop_code)
             return
+        if move.force is not None:
+            ended = move.force.update(s.tcp, s.force - move.residual, now)
+            w = move.force
+            if ended == 'reached':
+                self._halt(move, ur_safety.ERROR_NONE, 'goal height reached in force mode '
+                           f'({1000 * w.lateral:.2f} mm of sideways give)')
+            elif ended == 'at_rest':
+                self._halt(move, ur_safety.ERROR_STOPPED, f'force mode: at rest against '
+                           f'{w.last_force:.1f} N (set {w.force:g} N) '
+                           f'{1000 * (s.tcp[2, 3] - w.goal_z):.2f} mm above the goal, '
+                           f'{1000 * w.lateral:.2f} mm of sideways give')
+            elif ended == 'drifted':
+                self._halt(move, ur_safety.ERROR_TRACKING, f'force mode: pushed '
+                           f'{1000 * w.lateral:.2f} mm sideways, beyond '
+                           f'{1000 * w.settings.lateral_limit:g} mm')
+            elif ended == 'timeout':
+                self._halt(move, ur_safety.ERROR_TRACKING, 'force mode: neither at the goal '
+                           f'nor at rest after {w.budget:.1f} s')
+            return
         if move.guarded:
             silent = self._watchdog.silent(now, self.get_parameter('heartbeat_timeout').value)
             if silent or not self._watchdog.armed:
@@ -608,7 +644,9 @@ class UrscriptBridge(Node):
     def _send_stop(self, move, deceleration):
         with self._command_lock:
             move.stopping = True
-            if move.guarded:
+            if move.force is not None:
+                self._control.forceModeStop()       # end_force_mode() and stopl(10)
+            elif move.guarded:
                 self._control.speedStop(deceleration)
             else:
                 self._control.stopL(deceleration, True)
@@ -661,19 +699,18 @@ class UrscriptBridge(Node):
                 reason = self._not_ready()
                 if reason is not None:
                     raise ur_safety.MoveRefused(ur_safety.ERROR_SAFETY, reason)
-                if goal.force_mode_force != 0.0:
-                    # The controller has force mode (ur-rtde forceMode, command 6), but this
-                    # backend does not drive it yet: refused, never run as a position move.
-                    raise ur_safety.MoveRefused(
-                        ur_safety.ERROR_UNREACHABLE,
-                        f'force mode (force_mode_force {goal.force_mode_force:g} N) is not '
-                        'implemented by the urscript backend; only the mujoco backend has it')
                 target = matrix_of(goal.target)
                 with self._lock:
                     start = self._state.tcp
                 ur_safety.check_move(start, target, goal.speed, goal.acceleration,
                                      self._limits)
-                if goal.guarded:
+                if goal.force_mode_force != 0.0:
+                    if goal.guarded:
+                        raise ur_safety.MoveRefused(
+                            ur_safety.ERROR_UNREACHABLE, 'a force-mode move is not guarded '
+                            'here: the controller ends it, no monitor')
+                    move = self._start_force_mode(start, target, goal)
+                elif goal.guarded:
                     deadline = time.monotonic() + self.get_parameter('guard_wait').value
                     while not self._watchdog.armed and time.monotonic() < deadline:
                         time.sleep(0.005)
@@ -713,10 +750,15 @@ class UrscriptBridge(Node):
                 feedback.progress = (move.tracker.move.progress(time.monotonic() - move.started)
                                      if move.guarded else ur_safety.path_fraction(
                                          move.start, move.target, state.tcp))
+                feedback.progress = min(1.0, max(0.0, feedback.progress))
                 handle.publish_feedback(feedback)
                 time.sleep(0.02)
             code, message = move.end
             self._move = None
+            if move.force is not None and code == ur_safety.ERROR_NONE:
+                self._kept_force_zero = (move.residual, time.monotonic())
+            else:
+                self._kept_force_zero = None
             result.error_code = code
             result.success = code == ur_safety.ERROR_NONE
             result.message = message
@@ -731,6 +773,51 @@ class UrscriptBridge(Node):
             return result
         finally:
             self._move_slot.release()
+
+    def _start_force_mode(self, start, target, goal):
+        """Zero (unless kept), then start the controller's force mode; return the move."""
+        settings = ForceModeSettings()
+        force = float(goal.force_mode_force)
+        ur_safety.check_force_mode(start, target, force, settings)
+        kept = self._kept_force_zero
+        residual = None
+        if kept is not None and time.monotonic() - kept[1] <= FORCE_ZERO_AGE:
+            residual = kept[0]
+        else:
+            deadline = time.monotonic() + 2.0
+            while self._state.speed >= AT_REST_SPEED:
+                if time.monotonic() > deadline:
+                    raise ur_safety.MoveRefused(ur_safety.ERROR_TRACKING, 'force mode: the '
+                                                'arm did not come to rest to zero the sensor')
+                time.sleep(0.008)
+            samples, seen, end = [], None, time.monotonic() + settings.zero_time
+            while time.monotonic() < end or len(samples) < 5:
+                state = self._state
+                if state is not seen:
+                    seen = state
+                    samples.append(state.force)
+                time.sleep(0.002)
+            residual = np.mean(samples, axis=0)
+            self.get_logger().info(
+                f'force mode: the force reading at rest ({residual[0]:+.2f}, '
+                f'{residual[1]:+.2f}, {residual[2]:+.2f}) N over {len(samples)} samples')
+        move = ActiveMove(False, target, start=start, force=ur_safety.ForceModeWatch(
+            start, target[2, 3], force, goal.speed, time.monotonic(), settings))
+        move.residual = np.asarray(residual, dtype=float)
+        # The wrench the robot applies to its environment: down with the set force; the
+        # residual is what the controller's reading says with nothing touching, so the
+        # setpoint carries it for the true force to be the set one.
+        wrench = [-move.residual[0], -move.residual[1], -(force + move.residual[2]),
+                  0.0, 0.0, 0.0]
+        limits = [goal.speed] * 3 + [FORCE_MODE_ROTATION_LIMIT] * 3
+        with self._command_lock:
+            self._move = move
+            if not self._control.forceMode([0.0] * 6, [1, 1, 1, 0, 0, 0], wrench,
+                                           FORCE_MODE_TYPE, limits):
+                self._move = None
+                raise ur_safety.MoveRefused(ur_safety.ERROR_SAFETY,
+                                            'the controller refused the forceMode')
+        return move
 
     def _on_stop(self, request, response):
         move = self._move

@@ -12,6 +12,11 @@ captured by ``test_ur_standin.py``: the ids, the register layout and which comma
 id        command              on the cell
 ========  ===================  ==========================================================
 3         moveL                linear move (sync or async), the sim's trapezoidal planner
+6         forceMode (realtime) force_mode in the base frame, x, y, z compliant: the mujoco
+                               backend's law (``force_mode.ForceModeDescent``, not ending by
+                               itself) balancing this controller's reading against the wrench
+                               (its gain as for an 8 N set force), until forceModeStop
+7         forceModeStop        end_force_mode() and stopl(10): the arm holds where it is
 10        speedL (realtime)    tool twist in base, reached with the given acceleration
 15        speedStop            the speed thread ends; decelerate at the given rate
 33        stopL                kills an async move (not a speed move: the script doesn't)
@@ -52,6 +57,7 @@ import numpy as np
 
 from ur5_driver_sim import arm_controller, kinematics
 from ur5_driver_sim.contact_log import GuardedContactLog
+from ur5_driver_sim.force_mode import ForceModeDescent, ForceModeSettings
 from ur5_driver_sim.cell import Cell
 from ur5_driver_sim.scenario import load_scenario
 from ur5_driver_sim.wrench_model import WrenchEstimate
@@ -63,6 +69,8 @@ from ur_standin.rtde import RtdeServer
 
 # Command ids of the uploaded script (see the module docstring).
 CMD_MOVEL = 3
+CMD_FORCE_MODE = 6
+CMD_FORCE_MODE_STOP = 7
 CMD_ZERO_FT = 8
 CMD_SPEEDL = 10
 CMD_SPEED_STOP = 15
@@ -72,7 +80,9 @@ CMD_STOPJ = 34
 CMD_SET_WATCHDOG = 35
 CMD_IS_STEADY = 47
 CMD_STOP_SCRIPT = 255
-IMPLEMENTED = {CMD_MOVEL: 'moveL', CMD_ZERO_FT: 'zeroFtSensor', CMD_SPEEDL: 'speedL',
+IMPLEMENTED = {CMD_MOVEL: 'moveL', CMD_FORCE_MODE: 'forceMode',
+               CMD_FORCE_MODE_STOP: 'forceModeStop', CMD_ZERO_FT: 'zeroFtSensor',
+               CMD_SPEEDL: 'speedL',
                CMD_SPEED_STOP: 'speedStop', CMD_SET_PAYLOAD: 'setPayload', CMD_STOPL: 'stopL',
                CMD_STOPJ: 'stopJ', CMD_SET_WATCHDOG: 'setWatchdog', CMD_IS_STEADY: 'isSteady',
                CMD_STOP_SCRIPT: 'stopScript'}
@@ -103,6 +113,7 @@ PROTECTIVE_UNLOCK_DELAY = 5.0   # [s] a CB3 refuses to unlock sooner ("5s after 
 CONTROL_PERIOD = 0.008          # [s] CB3: 125 Hz
 STEADY_SPEED = 1e-3             # [m/s] and [rad/s]: isSteady's threshold here
 CONTACT_FORCE = 1.0             # [N] true external force that counts as a contact begun
+LAW_FORCE = 8.0                 # [N] force mode's reference force: its gain is limit / 8 N
 
 
 class SpeedMotion:
@@ -180,6 +191,7 @@ class ControllerStandin:
         self._pending_done = None            # a blocking command's completion test
         self._watchdog_period = None
         self._speed = None
+        self._force = None          # a running force mode: (ForceModeDescent, its arguments)
         self._async_move = False
         self._async_writes = 0
         self._async_op = 0
@@ -328,7 +340,7 @@ class ControllerStandin:
 
     def motion_active(self):
         with self._lock:
-            return self._speed is not None or self._arm.busy
+            return self._speed is not None or self._force is not None or self._arm.busy
 
     # Inputs ----------------------------------------------------------------------------
 
@@ -507,6 +519,12 @@ class ControllerStandin:
                 self.contact_log.begin(self.cell.time, time.time())
                 self._speed = SpeedMotion(self.cell.tcp_pose(), self.cell.joint_targets())
             self._speed.command(xd, acceleration)
+        elif cmd == CMD_FORCE_MODE:
+            self._force_mode_command(t, name)
+        elif cmd == CMD_FORCE_MODE_STOP:
+            self.commands.append((t, name, {}))
+            self._force = None          # end_force_mode(); the stopl(10) holds the arm here
+            self._done()
         elif cmd == CMD_SPEED_STOP:
             self.commands.append((t, name, dict(deceleration=self._double(0))))
             self.contact_log.stop(self.cell.time, time.time(), 'speedStop')
@@ -541,6 +559,37 @@ class ControllerStandin:
             self._halt_motion()
             self.runtime_state = RUNTIME_STOPPED
 
+    def _force_mode_command(self, t, name):
+        """forceMode: re-read every cycle (realtime); the mode starts at the first."""
+        args = dict(task_frame=self._vector(0).tolist(), wrench=self._vector(6).tolist(),
+                    limits=self._vector(12).tolist(), type=self._int(1),
+                    selection=[self._int(k) for k in range(2, 8)])
+        if self._force is not None and self._force[1] == args:
+            return
+        self.commands.append((t, name, args))
+        wrench, selection = np.array(args['wrench']), args['selection']
+        # The one use this stand-in models: base frame, pushing down, x and y free or held.
+        if any(args['task_frame']) or selection[2:] != [1, 0, 0, 0] or \
+                selection[0] != selection[1] or any(wrench[3:]):
+            self.unsupported.append(CMD_FORCE_MODE)
+            self._log(f'forceMode {args} is not a case the stand-in models: ignored')
+            return
+        settings = ForceModeSettings()
+        if not selection[0]:
+            settings.lateral_gain = 0.0
+        start = kinematics.forward(self.cell.joint_targets(), tool=self._tool)
+        # A controller balances its reading against the wrench (the robot's force on its
+        # environment): reading = -wrench. The law balances its input against its set force
+        # (LAW_FORCE, which with the speed limit sets its gain), so it is given
+        # reading + wrench + LAW_FORCE on z and reading + wrench sideways.
+        descent = ForceModeDescent(start, start[2, 3] - 1.0, LAW_FORCE,
+                                   float(args['limits'][2]), 0.5, settings,
+                                   zero=np.zeros(3), ends=False)
+        descent.input_offset = wrench[:3] + (0.0, 0.0, LAW_FORCE)
+        self._stop_async_move()
+        self._speed = None
+        self._force = (descent, args)
+
     def _async_progress(self, value):
         """output_int_register_2 as the script's write_async_progress_register writes it."""
         self._async_writes = (self._async_writes + 1) % 128
@@ -568,6 +617,7 @@ class ControllerStandin:
         self.contact_log.stop(self.cell.time, time.time(), 'motion halted')
         self._pending_done = None
         self._speed = None
+        self._force = None
         self._async_move = False
         if self._arm.busy:
             self._arm.stop(arm_controller.ERROR_STOPPED, 'halted', deceleration=20.0)
@@ -575,7 +625,15 @@ class ControllerStandin:
     # Motion ----------------------------------------------------------------------------
 
     def _motion_before_step(self):
-        if self._speed is not None:
+        if self._force is not None:
+            q = kinematics.inverse_nearest(self._force[0].target(self.cell.control_dt),
+                                           self.cell.joint_targets(), tool=self._tool)
+            if q is None:
+                self._log('force mode: inverse kinematics failed: protective stop')
+                self.protective_stop('force mode left the reachable workspace')
+                return
+            self.cell.set_joint_targets(q)
+        elif self._speed is not None:
             q = self._speed.step(self.cell.control_dt, self._tool)
             if q is None:
                 self._log('speedl: inverse kinematics failed: protective stop')
@@ -588,6 +646,11 @@ class ControllerStandin:
             self._arm.before_step()
 
     def _motion_after_step(self):
+        if self._force is not None:
+            descent = self._force[0]
+            reading = np.array(self._state['actual_TCP_force'][:3])
+            descent.update(reading + descent.input_offset, self.cell.control_dt)
+            return
         if self._speed is None:
             finished = self._arm.after_step(np.zeros(3))
             if finished is not None and self._async_move:

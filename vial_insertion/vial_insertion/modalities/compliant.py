@@ -21,8 +21,8 @@ rubber fingertips of the force method and no monitor in the loop:
 
 Peak contact force: the set force plus what the last periods' motion adds (12-15 N at 8 N set
 and 4 mm/s on the reference rack, measured). The stop is the controller's own, inside its
-control loop, so no lockstep with a monitor is needed. Only the mujoco backend has force mode
-today; the urscript backend refuses such a move with a message.
+control loop, so no lockstep with a monitor is needed. On a real UR the urscript backend runs
+the controller's ``forceMode`` and ends it from the RTDE samples (README, "Real robot").
 """
 
 from vial_insertion.modalities.base import register
