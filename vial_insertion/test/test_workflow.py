@@ -1267,3 +1267,24 @@ def test_compliant_drops_a_zero_slow_boundary(clearance, depth, legs):
     assert CONFIG.compliant_speed in [m['speed'] for m in forced]
     assert forced[-1]['target'][2, 3] == pytest.approx(
         dataclasses.replace(config, vial_grip_height=cell.v_h).descent_z)
+
+
+def test_compliant_tactile_aims_the_vials_axis_by_touch_and_descends_in_force_mode():
+    # The DIGIT grasp holds the vial 2 mm off the TCP along the pad (the TCP's y, base x
+    # here): past the fake slot's 1.75 mm capture if the TCP were aimed. The in-hand
+    # correction moves the TCP so the vial's axis is over the target; the descents are force
+    # mode, no monitor is armed.
+    cell = FakeCell(grasp_offset=(0.002, 0.0))
+    outcome = run(cell, 'compliant_tactile')
+    assert outcome.success and outcome.first_time_success, outcome.message
+    names = [name for name, _ in cell.calls]
+    assert 'tactile_reference' in names and 'tactile_neutral' in names
+    assert not [name for name in names if name.startswith('arm_')]
+    forced = [m for m in cell.moves if m['force'] > 0.0]
+    assert len(forced) == 3 and not any(m['guarded'] for m in cell.moves)
+    assert forced[0]['target'][0, 3] == pytest.approx(slot_xy(cell, 5)[0] - 0.002, abs=2e-4)
+    # Without the correction the same grasp misses the slot at the first descent.
+    config = dataclasses.replace(CONFIG, tactile_in_hand_correction=False)
+    cell = FakeCell(config, grasp_offset=(0.002, 0.0))
+    outcome = run(cell, 'compliant_tactile', config)
+    assert not outcome.first_time_success

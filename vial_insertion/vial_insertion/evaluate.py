@@ -3,8 +3,8 @@
     vial_evaluate BAG[@A,B]... [--runs-of N] [--output-dir DIR] [--paper] [--modalities A,B]
 
 Reads the ``/insertion/trial_result`` messages of every bag (``bagio.read_trial_results``)
-and, per modality (visual, force, tactile, force_tactile, compliant, then any other in the order
-seen):
+and, per modality (visual, force, tactile, force_tactile, compliant, compliant_tactile, then any
+other in the order seen):
 
 * Table I, each as mean and sample standard deviation over repeated runs:
     - attempts per success: sum of the attempts of ALL the trials of a run / its successes;
@@ -52,7 +52,8 @@ import sys
 
 from vial_insertion import bagio
 
-MODALITY_ORDER = ('visual', 'force', 'tactile', 'force_tactile', 'compliant')
+MODALITY_ORDER = ('visual', 'force', 'tactile', 'force_tactile', 'compliant',
+                  'compliant_tactile')
 
 # Table I of the paper (mean, std over its repeated runs), for --paper.
 PAPER_ROWS = (

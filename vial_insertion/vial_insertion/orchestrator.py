@@ -107,7 +107,7 @@ def required_services(modality, config):
     services = list(ros_port.COMMON_SERVICES)
     if modality in ('force', 'force_tactile'):
         services += ros_port.FORCE_SERVICES
-    if modality in ('tactile', 'force_tactile'):
+    if modality in ('tactile', 'force_tactile', 'compliant_tactile'):
         services += ros_port.TACTILE_SERVICES
     if config.search_use_planner and modality != 'visual':
         services += ros_port.PLANNER_SERVICES

@@ -25,6 +25,7 @@ control loop, so no lockstep with a monitor is needed. On a real UR the urscript
 the controller's ``forceMode`` and ends it from the RTDE samples (README, "Real robot").
 """
 
+from vial_insertion.modalities import tactile
 from vial_insertion.modalities.base import register
 from vial_insertion.modalities.guarded import GuardedModality
 
@@ -53,3 +54,34 @@ class CompliantModality(GuardedModality):
         c = ctx.config
         return ctx.new_search(spacing=c.compliant_search_spacing,
                               strategy=c.compliant_search_strategy)
+
+
+@register
+class CompliantTactileModality(CompliantModality):
+    """BEYOND THE PAPER: force-mode descents with the DIGIT fingertips and their in-hand
+    correction (issue 13, item 4: both signals).
+
+    Touch says where the vial sits in the grasp: the tactile references with the gripper open,
+    the neutral position before the vial moves, and at rest above each point the paper's
+    in-hand correction (``tactile.place_above_corrected``), so the vial's axis, not the TCP,
+    is aimed at the point. Force says where it stops: the descent is the compliant one, the
+    controller pushing with at most ``compliant.set_force`` and giving way sideways. No stop
+    monitor is armed: the gel's own compliance and the force mode's set force bound the load.
+    """
+
+    name = 'compliant_tactile'
+    fingertips = 'digit'
+    offset = (0.0, 0.0)     # the last in-hand offset measured (dx, dy) in base_link [m]
+
+    def before_pick(self, ctx):
+        """Capture the tactile reference images with the gripper open."""
+        tactile.capture_reference(ctx)
+
+    def after_grasp(self, ctx):
+        """Take the tactile neutral position before the vial moves."""
+        tactile.set_neutral(ctx)
+
+    def place_above(self, ctx, point):
+        """Bring the vial's axis above the point (the tactile in-hand correction)."""
+        tcp_xy, self.offset = tactile.place_above_corrected(ctx, point, self.offset)
+        return tcp_xy
