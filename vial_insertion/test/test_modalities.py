@@ -32,13 +32,16 @@ def _names(cell):
 # The registry -------------------------------------------------------------------------------
 
 
-def test_the_four_modalities_are_registered_by_name():
-    assert modalities.names() == ['force', 'force_tactile', 'tactile', 'visual']
+def test_the_modalities_are_registered_by_name():
+    # The paper's three, force_tactile, and the force-mode pair (compliant, compliant_tactile).
+    assert modalities.names() == ['compliant', 'compliant_tactile', 'force', 'force_tactile',
+                                  'tactile', 'visual']
     for name in modalities.names():
         a, b = modalities.create(name), modalities.create(name)
         assert a.name == name and isinstance(a, modalities.Modality)
         assert a is not b     # one instance per trial
-    with pytest.raises(ValueError, match='unknown modality .*known: force, force_tactile'):
+    with pytest.raises(ValueError, match='unknown modality .*known: compliant, compliant_tactile, '
+                       'force, force_tactile'):
         modalities.create('sonar')
 
 
