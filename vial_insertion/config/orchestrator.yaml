@@ -63,8 +63,8 @@ orchestrator:
       # slow from slow_clearance above r_z to slow_depth below it, where the lead-in is met;
       # at the descent speed above and below (a vial that deep is in the hole)
       search_spacing: 0.00225
-      # a force-mode descent took the vial in from 1.25 mm off a slot's centre 8 times in 8,
-      # 1.5 mm 7 in 8, 1.75 mm 3 in 8 (bench/force_mode_capture.py, 2026-12-24); the
+      # a force-mode descent took the vial in from 1.5 mm off a slot's centre 8 times in 8,
+      # 1.75 mm 4 in 8, 2 mm never (bench/force_mode_capture.py, 2026-12-24); the
       # hexagonal lattice at 2.25 mm leaves no point farther than 1.30 mm (S / sqrt(3))
       search_strategy: hexagonal
     tactile:

@@ -15,8 +15,8 @@ rubber fingertips of the force method and no monitor in the loop:
   (``MOVE_STOPPED``: the guarded loop's placed test then says rim or slot);
 - the rest is ``guarded``'s loop: the placed test, the search on a rim hit. The search is
   ``compliant.search_strategy`` (hexagonal) at ``compliant.search_spacing`` (2.25 mm): a
-  force-mode descent took the vial in from 1.25 mm off a slot's centre 8 times in 8 and from
-  1.5 mm 7 in 8 (``bench/force_mode_capture.py``, docs/results.md), and a triangular lattice
+  force-mode descent took the vial in from 1.5 mm off a slot's centre 8 times in 8 and from
+  1.75 mm 4 in 8 (``bench/force_mode_capture.py``, docs/benchmarks.md), and a triangular lattice
   of 2.25 mm leaves no point farther than 1.30 mm from a slot.
 
 Peak contact force: the set force plus what the last periods' motion adds (12-15 N at 8 N set
