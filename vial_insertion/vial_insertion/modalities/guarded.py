@@ -105,7 +105,11 @@ class GuardedModality(Modality):
 
     def _assess(self, ctx, descent, events):
         """Return the InsertOutcome of a placed or failed descent, None on the rim."""
-        reasons = ', '.join(sorted({e.reason for e in events})) or 'no event'
+        # With no monitor's event, the move's own account (a force-mode descent at rest says
+        # how far above its goal and how far it gave sideways).
+        reasons = ', '.join(sorted({e.reason for e in events})) or \
+            (descent.outcome.message if descent.stopped and descent.outcome.message
+             else 'no event')
         if descent.reached:
             ctx.phase(workflow.PHASE_ASSESS, 'reached the descent target: placed')
             return workflow.InsertOutcome(release=True,
