@@ -37,66 +37,12 @@ sys.path[:0] = [str(ROOT / 'tests'), str(ROOT / 'vial_tactile'), str(ROOT / 'ur5
 import numpy as np  # noqa: E402
 
 import test_digit_cell as cellkit  # noqa: E402  (the DIGIT cell test's motion helpers)
+import test_force_mode_cell as fmcell  # noqa: E402  (the force mode cell test's: aim, descend)
 from ur5_driver_sim import arm_controller  # noqa: E402
 from ur5_driver_sim.cell import Cell  # noqa: E402
 from ur5_driver_sim.scenario import load_scenario  # noqa: E402
-from ur5_driver_sim.wrench_model import WrenchEstimate  # noqa: E402
 
 INSIDE = 0.002             # [m] the vial's bottom this far below the rack top: in the slot
-ACCELERATION = 0.1         # [m/s^2] orchestrator.yaml force.descent_acceleration
-
-
-def vacant_slot(cell):
-    """Return the centre (3,) of the vacant slot nearest the rack's centre (truth)."""
-    truth = cell.truth()
-    vacant = np.nonzero(~truth['slot_occupied'])[0]
-    return truth['slot_centres'][vacant[np.argmin(np.linalg.norm(
-        truth['slot_centres'][vacant] - truth['rack_pose'][:3, 3], axis=1))]]
-
-
-def hold_over(cell, seed, offset, clearance):
-    """Reset, grasp the vial and hold its axis ``offset`` (xy, m) off the nearest vacant slot's
-    centre, its bottom ``clearance`` above the true rack top; return (slot, rack top z)."""
-    cell.reset(seed)
-    top = cellkit._grasp_point(cell)
-    cellkit._grip(cell, 0.03)
-    cellkit._move(cell, top + (0.0, 0.0, 0.04), speed=0.2)
-    cellkit._move(cell, top, speed=0.05)
-    cellkit._grip(cell, 0.0, cellkit.CLOSE_SPEED)
-    cellkit._move(cell, top + (0.0, 0.0, 0.1), speed=0.1)
-    slot = vacant_slot(cell)
-    aim = slot[:2] + np.asarray(offset, dtype=float)
-    rack_top = float(cell.truth()['rack_pose'][2, 3])
-    above = np.array([aim[0], aim[1], rack_top + cell.vial_in_grasp_height() + clearance])
-    cellkit._move(cell, above, speed=0.2, settle=0.3)
-    for _ in range(2):      # a carry move lets the vial creep in the grasp: aim its axis again
-        above[:2] -= cell.truth()['vial_pose'][:2, 3] - aim
-        cellkit._move(cell, above, speed=0.05, settle=0.3)
-    return slot, rack_top
-
-
-def compliant_descent(cell, seed, force, speed, depth, settings=None):
-    """Run one force-mode descent from where the TCP is down to ``depth`` below the rack top
-    (nominal V_h of the grasp); return (MoveOutcome, peak vial-rack force in N, seconds)."""
-    limits = arm_controller.Limits()
-    if settings is not None:
-        limits.force_mode = settings
-    arm = arm_controller.ArmController(cell, cell.tool_transform(), limits=limits)
-    estimate = WrenchEstimate(cell.scenario['wrench'], np.random.default_rng(seed + 7919))
-    rack_top = float(cell.truth()['rack_pose'][2, 3])
-    # Straight below the commanded pose (the controller's start), in its orientation.
-    goal = arm_controller.kinematics.forward(cell.joint_targets(), cell.tool_transform())
-    goal[2, 3] = rack_top + cell.vial_in_grasp_height() - depth
-    arm.start(goal, speed, ACCELERATION, force_mode_force=force)
-    t0, peak = cell.time, 0.0
-    while arm.busy:
-        arm.before_step()
-        cell.control_step()
-        true_force, torque = cell.external_wrench()
-        sensed, _ = estimate.estimate(true_force, torque, cell.joint_positions())
-        arm.after_step(true_force, sensed)
-        peak = max(peak, cell.truth()['contact_force'])
-    return arm.outcome, peak, cell.time - t0
 
 
 def main():
@@ -127,9 +73,9 @@ def main():
         for k in range(args.directions):
             angle = 2.0 * math.pi * k / args.directions + 0.3
             offset = 1e-3 * radius * np.array([math.cos(angle), math.sin(angle)])
-            _, rack_top = hold_over(cell, args.seed, offset, args.start_clearance)
-            outcome, peak, seconds = compliant_descent(cell, args.seed, args.force,
-                                                       args.speed, args.depth, settings)
+            rack_top = fmcell.hold_over(cell, args.seed, offset, args.start_clearance)
+            _, outcome, peak, seconds = fmcell.compliant_descent(
+                cell, args.seed + 7919, args.force, args.speed, args.depth, settings)
             cellkit._step(cell, 0.1)
             went_in = cell.truth()['vial_pose'][2, 3] < rack_top - INSIDE
             inside += went_in

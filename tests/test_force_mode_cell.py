@@ -31,10 +31,11 @@ def cell():
     c.close()
 
 
-def descend_off_centre(cell, offset):
-    """Hold the vial ``offset`` (xy, m) off the nearest vacant slot's centre and descend in
-    force mode; return (outcome, peak vial-rack force, rack top z, sensed force samples)."""
-    cell.reset(SEED)
+def hold_over(cell, seed, offset, clearance=START_CLEARANCE):
+    """Reset, grasp the vial and hold its axis ``offset`` (xy, m) off the centre of the
+    vacant slot nearest the rack's centre, its bottom ``clearance`` above the true rack top
+    (the truth aims it: neither camera nor grasp adds an error); return the rack top z."""
+    cell.reset(seed)
     top = cellkit._grasp_point(cell)
     cellkit._grip(cell, 0.03)
     cellkit._move(cell, top + (0.0, 0.0, 0.04), speed=0.2)
@@ -47,26 +48,46 @@ def descend_off_centre(cell, offset):
         truth['slot_centres'][vacant] - truth['rack_pose'][:3, 3], axis=1))]]
     aim = slot[:2] + np.asarray(offset)
     rack_top = float(truth['rack_pose'][2, 3])
-    above = np.array([aim[0], aim[1], rack_top + cell.vial_in_grasp_height() + START_CLEARANCE])
+    above = np.array([aim[0], aim[1], rack_top + cell.vial_in_grasp_height() + clearance])
     cellkit._move(cell, above, speed=0.2, settle=0.3)
     for _ in range(2):      # aim the vial's own axis (it creeps in the grasp on a carry)
         above[:2] -= cell.truth()['vial_pose'][:2, 3] - aim
         cellkit._move(cell, above, speed=0.05, settle=0.3)
-    arm = arm_controller.ArmController(cell, cell.tool_transform())
-    estimate = WrenchEstimate(cell.scenario['wrench'], np.random.default_rng(SEED))
+    return rack_top
+
+
+def compliant_descent(cell, seed, force=SET_FORCE, speed=SPEED, depth=DEPTH, settings=None):
+    """One force-mode descent by the backend's ArmController, sensing the CB3 estimate, from
+    where the TCP is to ``depth`` below the rack top; return (the ArmController, its
+    MoveOutcome, the peak vial-rack force in N, the descent's simulated seconds)."""
+    limits = arm_controller.Limits()
+    if settings is not None:
+        limits.force_mode = settings
+    arm = arm_controller.ArmController(cell, cell.tool_transform(), limits=limits)
+    estimate = WrenchEstimate(cell.scenario['wrench'], np.random.default_rng(seed))
+    rack_top = float(cell.truth()['rack_pose'][2, 3])
+    # Straight below the commanded pose (the controller's start), in its orientation.
     goal = arm_controller.kinematics.forward(cell.joint_targets(), cell.tool_transform())
-    goal[2, 3] = rack_top + cell.vial_in_grasp_height() - DEPTH
-    arm.start(goal, SPEED, 0.1, force_mode_force=SET_FORCE)
-    peak = 0.0
+    goal[2, 3] = rack_top + cell.vial_in_grasp_height() - depth
+    arm.start(goal, speed, 0.1, force_mode_force=force)
+    t0, peak = cell.time, 0.0
     while arm.busy:
         arm.before_step()
         cell.control_step()
-        force, torque = cell.external_wrench()
-        sensed, _ = estimate.estimate(force, torque, cell.joint_positions())
-        arm.after_step(force, sensed)
+        true_force, torque = cell.external_wrench()
+        sensed, _ = estimate.estimate(true_force, torque, cell.joint_positions())
+        arm.after_step(true_force, sensed)
         peak = max(peak, cell.truth()['contact_force'])
+    return arm, arm.outcome, peak, cell.time - t0
+
+
+def descend_off_centre(cell, offset):
+    """Hold the vial ``offset`` off the slot's centre and descend in force mode; return
+    (outcome, peak vial-rack force, rack top z); the controller is kept for the next step."""
+    rack_top = hold_over(cell, SEED, offset)
+    arm, outcome, peak, _ = compliant_descent(cell, SEED)
     descend_off_centre.arm = arm
-    return arm.outcome, peak, rack_top
+    return outcome, peak, rack_top
 
 
 def test_on_the_rim_it_rests_pushing_with_the_set_force(cell):

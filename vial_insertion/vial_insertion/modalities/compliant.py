@@ -57,7 +57,7 @@ class CompliantModality(GuardedModality):
 
 
 @register
-class CompliantTactileModality(CompliantModality):
+class CompliantTactileModality(tactile.DigitGrasp, CompliantModality):
     """BEYOND THE PAPER: force-mode descents with the DIGIT fingertips and their in-hand
     correction (issue 13, item 4: both signals).
 
@@ -70,18 +70,3 @@ class CompliantTactileModality(CompliantModality):
     """
 
     name = 'compliant_tactile'
-    fingertips = 'digit'
-    offset = (0.0, 0.0)     # the last in-hand offset measured (dx, dy) in base_link [m]
-
-    def before_pick(self, ctx):
-        """Capture the tactile reference images with the gripper open."""
-        tactile.capture_reference(ctx)
-
-    def after_grasp(self, ctx):
-        """Take the tactile neutral position before the vial moves."""
-        tactile.set_neutral(ctx)
-
-    def place_above(self, ctx, point):
-        """Bring the vial's axis above the point (the tactile in-hand correction)."""
-        tcp_xy, self.offset = tactile.place_above_corrected(ctx, point, self.offset)
-        return tcp_xy

@@ -14,25 +14,10 @@ from vial_insertion.modalities.guarded import GuardedModality
 
 
 @register
-class ForceTactileModality(GuardedModality):
+class ForceTactileModality(tactile.DigitGrasp, GuardedModality):
     """Force and tactile stops armed together."""
 
     name = 'force_tactile'
-    fingertips = 'digit'
-    offset = (0.0, 0.0)     # the last in-hand offset measured (dx, dy) in base_link [m]
-
-    def before_pick(self, ctx):
-        """Capture the tactile reference images with the gripper open."""
-        tactile.capture_reference(ctx)
-
-    def after_grasp(self, ctx):
-        """Take the tactile neutral position before the vial moves."""
-        tactile.set_neutral(ctx)
-
-    def place_above(self, ctx, point):
-        """Bring the vial's axis above the point (the tactile in-hand correction)."""
-        tcp_xy, self.offset = tactile.place_above_corrected(ctx, point, self.offset)
-        return tcp_xy
 
     def descent_acceleration(self, ctx):
         """Return the force method's lower acceleration."""

@@ -121,11 +121,11 @@ def tactile_events(ctx):
     return [event] if event is not None else []
 
 
-@register
-class TactileModality(GuardedModality):
-    """Visual and tactile feedback (the paper's "Visual & Tactile")."""
+class DigitGrasp:
+    """The DIGIT grasp's part of a modality (a mixin before its GuardedModality base): the
+    references with the gripper open, the neutral position before the vial moves, and the
+    in-hand correction above every point."""
 
-    name = 'tactile'
     fingertips = 'digit'
     offset = (0.0, 0.0)     # the last in-hand offset measured (dx, dy) in base_link [m]
 
@@ -141,6 +141,13 @@ class TactileModality(GuardedModality):
         """Bring the vial's axis above the point (the in-hand correction)."""
         tcp_xy, self.offset = place_above_corrected(ctx, point, self.offset)
         return tcp_xy
+
+
+@register
+class TactileModality(DigitGrasp, GuardedModality):
+    """Visual and tactile feedback (the paper's "Visual & Tactile")."""
+
+    name = 'tactile'
 
     def prepare_descent(self, ctx):
         """Arm the tactile stop."""
