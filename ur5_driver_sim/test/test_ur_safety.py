@@ -474,6 +474,14 @@ def test_the_watch_ends_a_descent_at_its_goal_at_rest_on_a_rim_sideways_or_late(
     ended, _ = _watch_until_end(ur_safety.ForceModeWatch(start, 0.05, 8.0, 0.005, 0.0),
                                 zs, [1.0] * n)
     assert ended is None
+    # Still at the start (a controller slow to begin) with noisy readings around zero, single
+    # samples past half the set force: no rest, the window's mean is what counts.
+    rng = np.random.default_rng(0)
+    noise = list(rng.normal(0.0, 3.6, n))
+    assert max(noise) > 4.0
+    ended, _ = _watch_until_end(ur_safety.ForceModeWatch(start, 0.05, 8.0, 0.005, 0.0),
+                                [0.06] * n, noise)
+    assert ended is None
     # Pushed sideways at 10 mm/s: beyond 3 mm after 0.3 s.
     ended, t = _watch_until_end(ur_safety.ForceModeWatch(start, 0.05, 8.0, 0.005, 0.0),
                                 [0.06] * n, [0.0] * n, lateral=0.01)

@@ -230,10 +230,12 @@ class ForceModeWatch:
     """Ends a controller force-mode descent from RTDE samples (no rclpy).
 
     ``update(tcp, force, now)`` with each sample's TCP pose (4x4), its force reading less the
-    zero's residual (N, base_link: the environment's force on the tool) and the wall time;
+    offset read at rest (N, base_link: the environment's force on the tool) and the wall time;
     returns None while the descent goes on, else ``'reached'`` (the TCP at the goal height),
-    ``'at_rest'`` (it moved less than ``rest_travel`` over ``rest_time`` pushing at least half
-    the set force), ``'drifted'`` (pushed more than ``lateral_limit`` sideways) or
+    ``'at_rest'`` (it moved less than ``rest_travel`` over ``rest_time`` pushing, on the mean
+    of the window's samples, at least half the set force: one sample carries 3.6 N of noise,
+    and a controller slow to start must not read as a rest on a rim), ``'drifted'`` (pushed
+    more than ``lateral_limit`` sideways) or
     ``'timeout'`` (neither within three times the descent at the speed limit, plus 2 s).
     """
 
@@ -259,13 +261,14 @@ class ForceModeWatch:
             return 'reached'
         if self.lateral > s.lateral_limit:
             return 'drifted'
-        self._window.append((now, p.copy()))
+        self._window.append((now, p.copy(), self.last_force))
         while self._window and now - self._window[0][0] > s.rest_time:
             self._window.pop(0)
-        span = np.ptp(np.array([q for _, q in self._window]), axis=0)
+        span = np.ptp(np.array([q for _, q, _ in self._window]), axis=0)
+        pushing = float(np.mean([f for _, _, f in self._window]))
         if now - self.began >= s.rest_time and self._window[0][0] <= now - 0.9 * s.rest_time \
                 and float(np.linalg.norm(span)) < s.rest_travel \
-                and self.last_force >= 0.5 * self.force:
+                and pushing >= 0.5 * self.force:
             return 'at_rest'
         if now - self.began > self.budget:
             return 'timeout'

@@ -132,7 +132,8 @@ class ActiveMove:
     def __init__(self, guarded, target, tracker=None, start=None, force=None):
         self.guarded = guarded
         self.force = force         # a ur_safety.ForceModeWatch for a force-mode descent
-        self.residual = np.zeros(3)    # [N] the zeroed reading's mean at rest
+        self.residual = np.zeros(3)    # [N] the force reading's mean at rest (its offset)
+        self.force_args = None     # forceMode's arguments, sent again every cycle
         self.start = start
         self.target = target
         self.tracker = tracker
@@ -208,7 +209,7 @@ class UrscriptBridge(Node):
         self._finger_width = float('nan')
         self._tcp_mismatch = None
         self._move = None
-        self._kept_force_zero = None    # (residual, wall time) of the last force-mode leg
+        self._kept_force_zero = None    # (offset read, wall time) of the last force-mode leg
         self._move_slot = CommandSlot()     # one move goal at a time
         self._watchdog = ur_safety.MonitorWatchdog()
         self._running = True
@@ -482,10 +483,13 @@ class UrscriptBridge(Node):
                     self._try_stop(move)
                     self._end(move, ur_safety.ERROR_SAFETY, f'move aborted: {e!r}')
             move = self._move
-            guarded = move is not None and move.guarded and not move.stopping
+            guarded = move is not None and (move.guarded or move.force is not None) \
+                and not move.stopping
             if self._control is not None and now - last_kick > 0.02 and not guarded:
                 # The controller's watchdog wants input_int_register_0 refreshed; a running
-                # guarded move refreshes it with each speedL.
+                # guarded move refreshes it with each speedL, a force-mode one with each
+                # forceMode (a kick between would overwrite the realtime command's register
+                # before the script's loop read it).
                 if self._command_lock.acquire(blocking=False):
                     try:
                         if self._control.isConnected():
@@ -589,6 +593,17 @@ class UrscriptBridge(Node):
             elif ended == 'timeout':
                 self._halt(move, ur_safety.ERROR_TRACKING, 'force mode: neither at the goal '
                            f'nor at rest after {w.budget:.1f} s')
+            elif self._command_lock.acquire(blocking=False):
+                # Re-sent every RTDE cycle, as ur-rtde's own force-mode loop does: a realtime
+                # command is read by the script's loop from a register any later command
+                # overwrites.
+                try:
+                    if not move.stopping:
+                        self._control.forceMode(*move.force_args)
+                except RuntimeError as e:
+                    self._end(move, ur_safety.ERROR_SAFETY, f'forceMode failed: {e}')
+                finally:
+                    self._command_lock.release()
             return
         if move.guarded:
             silent = self._watchdog.silent(now, self.get_parameter('heartbeat_timeout').value)
@@ -810,10 +825,10 @@ class UrscriptBridge(Node):
         wrench = [-move.residual[0], -move.residual[1], -(force + move.residual[2]),
                   0.0, 0.0, 0.0]
         limits = [goal.speed] * 3 + [FORCE_MODE_ROTATION_LIMIT] * 3
+        move.force_args = ([0.0] * 6, [1, 1, 1, 0, 0, 0], wrench, FORCE_MODE_TYPE, limits)
         with self._command_lock:
             self._move = move
-            if not self._control.forceMode([0.0] * 6, [1, 1, 1, 0, 0, 0], wrench,
-                                           FORCE_MODE_TYPE, limits):
+            if not self._control.forceMode(*move.force_args):
                 self._move = None
                 raise ur_safety.MoveRefused(ur_safety.ERROR_SAFETY,
                                             'the controller refused the forceMode')

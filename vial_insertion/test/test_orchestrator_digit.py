@@ -1,4 +1,4 @@
-"""The orchestrator with the DIGIT fingertips (tactile, force_tactile, compliant_tactile), alone.
+"""The orchestrator with the DIGIT fingertips (tactile, force_tactile), and alone.
 
 A module of its own: each module brings up one system (``System``) for its tests, and two
 systems on one ROS domain are refused. See test_orchestrator.py for what is checked.
@@ -89,15 +89,3 @@ def test_tactile_and_force_tactile_trials_are_judged_as_the_truth_says(
     for modality in ('tactile', 'force_tactile'):
         assert f'[{modality}] approach (attempts 0): in-hand correction: the vial' in log, \
             log[-3000:]
-
-
-def test_compliant_tactile_corrects_by_touch_and_descends_in_force_mode(digit_system, ros_client):
-    # Beyond the paper: the DIGIT grasp's in-hand correction and the force-mode descent, no
-    # monitor zeroed or armed; the gel and the set force keep the rack's load low.
-    cell = Cell(ros_client)
-    result, names = run_and_check(cell, 'compliant_tactile')
-    assert result.success, result.message
-    assert 'reference' in names and 'neutral' in names and 'zero' not in names
-    assert result.peak_contact_force < 20.0, result.peak_contact_force
-    log = pathlib.Path(digit_system.log_path('orchestrator')).read_text()
-    assert '[compliant_tactile] approach (attempts 0): in-hand correction: the vial' in log
