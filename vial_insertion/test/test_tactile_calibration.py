@@ -158,6 +158,10 @@ def test_bad_offsets_and_a_missing_vial_are_clear_errors():
 
 
 @pytest.mark.ros
+# The whole calibration in the cell: 117 s alone, 221-281 s beside the other worker's graphs
+# on this 2-core host (2026-12-23/24); one fresh clone's run passed pytest-timeout's 300 s
+# default on a host loaded by a third process. Its tool has its own 600 s limit (below).
+@pytest.mark.timeout(600)
 def test_tactile_calibration_in_the_cell(tmp_path):
     # The bar: after the calibration (R^2 >= 0.98), the tracked position of a vial
     # grasped at -6..+6 mm matches the true offset within 0.5 mm. The tool brings the DIGIT
