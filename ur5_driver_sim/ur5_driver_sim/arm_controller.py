@@ -118,7 +118,7 @@ class ArmController:
     def commanded_speed(self):
         """Tool speed of the planned path now [m/s]."""
         if self._force_mode is not None:
-            return float(np.linalg.norm(self._force_mode._velocity))
+            return float(np.linalg.norm(self._force_mode.velocity))
         if self._move is None:
             return 0.0
         return float(self._move.tool_speed(self._cell.time - self._t0))

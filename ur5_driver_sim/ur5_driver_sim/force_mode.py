@@ -144,6 +144,11 @@ class ForceModeDescent:
         return None if self._zero is None else self._zero.copy()
 
     @property
+    def velocity(self):
+        """The commanded TCP velocity [m/s] (3,) of the last period."""
+        return self._velocity.copy()
+
+    @property
     def sensed(self):
         """The zeroed, filtered force [N] (3,) of the last period."""
         return self._filtered.copy()

@@ -191,7 +191,8 @@ class ControllerStandin:
         self._pending_done = None            # a blocking command's completion test
         self._watchdog_period = None
         self._speed = None
-        self._force = None          # a running force mode: (ForceModeDescent, its arguments)
+        self._force = None          # a running force mode: (ForceModeDescent, its arguments,
+        # what is added to the reading for the law: see _force_mode_command)
         self._async_move = False
         self._async_writes = 0
         self._async_op = 0
@@ -585,10 +586,9 @@ class ControllerStandin:
         descent = ForceModeDescent(start, start[2, 3] - 1.0, LAW_FORCE,
                                    float(args['limits'][2]), 0.5, settings,
                                    zero=np.zeros(3), ends=False)
-        descent.input_offset = wrench[:3] + (0.0, 0.0, LAW_FORCE)
         self._stop_async_move()
         self._speed = None
-        self._force = (descent, args)
+        self._force = (descent, args, wrench[:3] + (0.0, 0.0, LAW_FORCE))
 
     def _async_progress(self, value):
         """output_int_register_2 as the script's write_async_progress_register writes it."""
@@ -647,9 +647,9 @@ class ControllerStandin:
 
     def _motion_after_step(self):
         if self._force is not None:
-            descent = self._force[0]
+            descent, _, offset = self._force
             reading = np.array(self._state['actual_TCP_force'][:3])
-            descent.update(reading + descent.input_offset, self.cell.control_dt)
+            descent.update(reading + offset, self.cell.control_dt)
             return
         if self._speed is None:
             finished = self._arm.after_step(np.zeros(3))
