@@ -10,6 +10,8 @@ ur5_bridge:
                                  # (each message costs each use_sim_time node ~0.5 ms of CPU)
     camera_rate: 5.0             # wrist camera [Hz of simulated time]; 0 = off; the image is
                                  # rendered only while subscribed (camera_info always)
+    camera_trigger: false        # true: only the due frame after each /camera/trigger request
+                                 # is rendered (vial_system sets it: its readers ask)
     truth_rate: 25.0             # /sim/truth [Hz of simulated time]
     digit_rate: 60.0             # each DIGIT [Hz of simulated time] with DIGIT fingertips; 0 = off
     lockstep: true               # hold simulated time until armed monitors caught up

@@ -514,3 +514,44 @@ def test_with_an_image_subscriber_each_camera_info_has_its_frame(cell):
     frame = cell.latest('image', newer_than=stamp - 1e-6, timeout=10.0)
     assert seconds_of(frame.header.stamp) >= stamp - 1e-6
     assert frame.width == 640 and frame.height == 480
+
+
+def test_a_triggered_camera_renders_only_the_frame_asked_for(cell):
+    # camera_trigger (vial_system sets it): a subscriber gets no frame until /camera/trigger
+    # asks, then the next due one; camera_info streams either way.
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    from sensor_msgs.msg import CameraInfo, Image
+    from std_srvs.srv import Trigger
+    images, infos = [], []
+    cell.node.create_subscription(Image, '/camera/color/image_raw',
+                                  lambda m: images.append(seconds_of(m.header.stamp)), 10)
+    cell.node.create_subscription(CameraInfo, '/camera/color/camera_info',
+                                  lambda m: infos.append(seconds_of(m.header.stamp)), 50)
+    params = cell.node.create_client(SetParameters, '/ur5_bridge/set_parameters')
+    trigger = cell.node.create_client(Trigger, '/camera/trigger')
+
+    def set_triggered(on):
+        value = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=on)
+        request = SetParameters.Request(parameters=[Parameter(name='camera_trigger',
+                                                              value=value)])
+        return cell._wait(params.call_async(request), 10, 'set_parameters').results[0]
+
+    try:
+        assert set_triggered(True).successful
+        time.sleep(0.5)                 # a frame rendered before the change may be in flight
+        start = cell.sim_time()
+        while cell.sim_time() < start + 2.0:        # four frames due at the module's 2 Hz
+            time.sleep(0.05)
+        assert [t for t in images if t > start] == []
+        assert len([t for t in infos if t > start]) >= 3
+        asked = cell.sim_time()
+        answer = cell._wait(trigger.call_async(Trigger.Request()), 10, '/camera/trigger')
+        assert answer.success and 'will be rendered' in answer.message, answer.message
+        while cell.sim_time() < asked + 2.0:
+            time.sleep(0.05)
+        rendered = [t for t in images if t > start]
+        assert len(rendered) == 1 and asked <= rendered[0] <= asked + 0.5 + 1e-6, (asked,
+                                                                                   rendered)
+    finally:
+        assert set_triggered(False).successful

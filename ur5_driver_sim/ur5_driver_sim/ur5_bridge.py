@@ -4,8 +4,9 @@ Backend ``mujoco`` (the default) runs the simulated cell of ``cell.Cell``: it pu
 ``/clock``, the arm's state, its force estimate, the wrist camera, the two DIGIT fingertips'
 images when the scenario fits them (``/digit/left/image_raw``, ``/digit/right/image_raw``) and
 ``/sim/truth``, and serves
-``/ur5/move_linear``, ``/ur5/stop``, ``/ur5/gripper``, ``/sim/reset`` and ``/sim/scene`` (the
-scene now, after every reset answered before the call). The simulation runs
+``/ur5/move_linear``, ``/ur5/stop``, ``/ur5/gripper``, ``/sim/reset``, ``/sim/scene`` (the
+scene now, after every reset answered before the call) and ``/camera/trigger`` (with
+``camera_trigger`` true, the camera renders only the frames asked for). The simulation runs
 in a thread of its own, one control period (8 ms, the UR's 125 Hz) per iteration, paced to
 ``real_time_factor`` and held in lockstep with armed monitors (see ``sim_clock``).
 """
@@ -143,6 +144,8 @@ class Ur5Bridge(Node):
                 'tick (each message costs every use_sim_time node about 0.5 ms of CPU)')
         declare('camera_rate', 5.0, 'wrist camera frame rate [Hz of simulated time]; 0 = off; '
                 'the image is rendered only while subscribed, camera_info always')
+        declare('camera_trigger', False, 'true: render only the due frame after each '
+                '/camera/trigger request (a software-triggered camera), not every due frame')
         declare('truth_rate', 25.0, '/sim/truth rate [Hz of simulated time]')
         declare('digit_rate', 60.0, 'DIGIT frame rate [Hz of simulated time] of each sensor, '
                 'when the scenario fits DIGIT fingertips; 0 = off')
@@ -250,6 +253,12 @@ class Ur5Bridge(Node):
             callback_group=waiting)
         self._camera_rate = float(self.get_parameter('camera_rate').value)
         self._next_camera = 0.0
+        self._camera_trigger = self.get_parameter('camera_trigger').value
+        if not isinstance(self._camera_trigger, bool):
+            raise RuntimeError(f'camera_trigger must be a bool, got {self._camera_trigger!r}')
+        self._camera_requested = False      # a /camera/trigger waits for its frame
+        self.create_service(Trigger, '/camera/trigger', self._on_camera_trigger,
+                            callback_group=services)
         self._digit_rate = float(self.get_parameter('digit_rate').value)
         if not self._digit_rate >= 0.0:
             raise RuntimeError(f'digit_rate must be >= 0 Hz, got {self._digit_rate}')
@@ -298,6 +307,12 @@ class Ur5Bridge(Node):
                 self._clock_rate = float(p.value)
             elif p.name == 'camera_rate':
                 self._camera_rate = float(p.value)
+            elif p.name == 'camera_trigger':
+                if not isinstance(p.value, bool):
+                    return SetParametersResult(
+                        successful=False, reason=f'camera_trigger must be a bool, got {p.value!r}')
+                with self._lock:
+                    self._camera_trigger = p.value
             elif p.name == 'digit_rate':
                 self._digit_rate = float(p.value)
         return SetParametersResult(successful=True)
@@ -459,11 +474,15 @@ class Ur5Bridge(Node):
 
     def _publish_camera(self, stamp):
         # Rendered only for a subscriber (a render is ~38 ms of CPU: a cell run without the
-        # rack detector renders nothing), as simulators' lazy sensors do; the camera_info of
-        # every due frame is published either way (a small message).
+        # rack detector renders nothing), as simulators' lazy sensors do, and with
+        # camera_trigger only for a frame asked for (the detector needs a few frames a trial,
+        # and at 5 Hz the renders took 15 % of the simulation thread's time in a force trial);
+        # the camera_info of every due frame is published either way (a small message).
         k = self.cell.camera_intrinsics()
         header = Header(stamp=stamp, frame_id='camera_color_optical_frame')
-        if self._pub_image.get_subscription_count() > 0:
+        wanted = not self._camera_trigger or self._camera_requested
+        if wanted and self._pub_image.get_subscription_count() > 0:
+            self._camera_requested = False
             self._pub_image.publish(image_msg(self.cell.render_camera(), stamp, header.frame_id))
         self._pub_info.publish(camera_info_msg(k, header, k['width'], k['height']))
 
@@ -583,6 +602,22 @@ class Ur5Bridge(Node):
         response.success = True
         response.message = (f'decelerating to rest at t={t:.3f} s' if stopped
                             else 'arm already at rest')
+        return response
+
+    # /camera/trigger -------------------------------------------------------------------
+
+    def _on_camera_trigger(self, request, response):
+        with self._lock:
+            due = self._next_camera
+            streaming = not self._camera_trigger
+            self._camera_requested = True
+        response.success = self._camera_rate > 0
+        if not response.success:
+            response.message = 'the camera is off (camera_rate 0): no frame will come'
+        elif streaming:
+            response.message = 'streaming (camera_trigger false): every due frame is rendered'
+        else:
+            response.message = f'the frame due at t={due:.3f} s will be rendered'
         return response
 
     # /ur5/gripper ----------------------------------------------------------------------

@@ -340,6 +340,9 @@ class System:
             if self.real_time_factor is not None:
                 values['real_time_factor'] = float(self.real_time_factor)
             values['scene.' + FINGERTIPS_KEY] = self.fingertips
+            # Every camera reader of the system asks for its frames (the rack detector,
+            # vial_calibrate_hand_eye): no 38 ms render of a frame nobody takes.
+            values['camera_trigger'] = True
             for key, value in self.overrides.items():
                 values['scene.' + key] = value
         if name == 'orchestrator' and self.backend != 'mujoco':

@@ -32,3 +32,5 @@ rack_detector:
     threads: 1                           # torch CPU threads (the 50 ms budget is one core)
     seed: 0                              # tie-break seed
     publish_debug_image: true
+    camera_trigger_service: /camera/trigger  # asked for each awaited frame when served (the
+                                         # simulated camera under vial_system); '' = never

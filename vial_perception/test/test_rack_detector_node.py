@@ -89,6 +89,17 @@ class FakeSensors:
                                  RELIABLE)
         self._thread = None
         self._running = False
+        # A software-triggered camera, as the simulated one under vial_system: with
+        # ``triggered`` a frame is published only after a /camera/trigger request.
+        from std_srvs.srv import Trigger
+        self.triggered = False
+        self.requests = self.images_sent = 0
+        node.create_service(Trigger, '/camera/trigger', self._on_trigger)
+
+    def _on_trigger(self, request, response):
+        self.requests += 1
+        response.success, response.message = True, 'the next frame'
+        return response
 
     def wait_matched(self, timeout=30.0):
         """Wait until the node subscribes to all three topics (samples before are lost)."""
@@ -126,6 +137,7 @@ class FakeSensors:
         T = self._frames['tcp']
         x, y, z, w = geometry.matrix_quaternion(T[:3, :3])
         tick = 0
+        answered = 0
         while self._running:
             stamp = self._node.get_clock().now().to_msg()
             if pose:
@@ -143,7 +155,9 @@ class FakeSensors:
                     msg.width, msg.height = info_size or (K['width'], K['height'])
                     msg.k = [K['fx'], 0.0, K['cx'], 0.0, K['fy'], K['cy'], 0.0, 0.0, 1.0]
                     self._pub_info.publish(msg)
-                if image is not None:
+                if image is not None and (not self.triggered or self.requests > answered):
+                    answered = self.requests
+                    self.images_sent += 1
                     msg = Image()
                     msg.header.stamp = stamp
                     msg.header.frame_id = 'camera_color_optical_frame'
@@ -252,6 +266,24 @@ def test_detects_a_vacant_slot_and_publishes(ros_client, sensors, frames, detect
         time.sleep(0.05)
     assert fake.detections and fake.detections[-1].success
     assert fake.debug and fake.debug[-1].encoding == 'rgb8' and fake.debug[-1].width == 640
+
+
+def test_a_triggered_camera_is_asked_for_the_frame_the_detection_needs(ros_client, sensors,
+                                                                        frames):
+    # The simulated camera under vial_system renders only the frames asked for: the
+    # detector asks through /camera/trigger and detects from the frame that comes.
+    fake, client = sensors
+    fake.warm_up()
+    fake.triggered = True
+    try:
+        fake.start(frames['scene'])
+        time.sleep(0.5)
+        assert fake.images_sent == 0            # nobody asked: no frame
+        response = _detect(ros_client, client)
+        assert response.success, response.message
+        assert fake.requests >= 1 and 1 <= fake.images_sent <= fake.requests
+    finally:
+        fake.triggered = False
 
 
 # --- the hand-eye calibration file ------------------------------------------------------------

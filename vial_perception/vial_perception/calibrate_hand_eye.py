@@ -204,6 +204,10 @@ class RosCell:
                                  callback_group=group)
         node.create_subscription(Image, '/camera/color/image_raw', self._keep('_image'),
                                  reliable, callback_group=group)
+        # A software-triggered camera (the simulated one under vial_system) renders only the
+        # frames asked for; a streaming one serves no trigger and nothing is asked.
+        from vial_perception.camera_trigger import CameraTrigger
+        self._trigger = CameraTrigger(node)
         node.create_subscription(CameraInfo, '/camera/color/camera_info', self._keep('_info'),
                                  reliable, callback_group=group)
         node.create_subscription(SceneTruth, '/sim/truth', self._keep('_truth'), reliable,
@@ -279,9 +283,15 @@ class RosCell:
         self._wait(lambda: True if self._poses[-1][0] >= rested else None,
                    f'/ur5/tcp_pose did not advance {settle:g} s (is the cell running?)',
                    timeout=self._timeout + settle * 10)
+
+        def rested_frame():
+            if self._image is not None and _ns(self._image.header.stamp) >= rested:
+                return self._image
+            self._trigger.request()
+            return None
+        self._trigger.start()
         image = self._wait(
-            lambda: self._image if self._image is not None and
-            _ns(self._image.header.stamp) >= rested else None,
+            rested_frame,
             'no camera image after the arm came to rest (is /camera/color/image_raw '
             'published?)')
         stamp = _ns(image.header.stamp)

@@ -55,6 +55,7 @@ from vial_msgs.srv import DetectRack
 from vial_common.node_main import run_node
 from vial_common.polled import PolledSubscription
 
+from vial_perception import camera_trigger
 from vial_perception import classifier
 from vial_perception import detector
 from vial_perception import geometry
@@ -107,6 +108,9 @@ PARAMETERS = {
     'threads': (1, 'torch CPU threads for the CNN', (1, 64)),
     'seed': (0, 'seed of the random tie-break between equal scores', (0, 2 ** 31 - 1)),
     'publish_debug_image': (True, 'publish /rack_detector/debug_image', None),
+    'camera_trigger_service': (camera_trigger.DEFAULT_SERVICE, 'a software-triggered '
+                               "camera's std_srvs/Trigger, asked for each awaited frame when "
+                               "it is served (the simulated cell's); '' = never ask", None),
 }
 
 RELIABLE = QoSProfile(depth=2, reliability=QoSReliabilityPolicy.RELIABLE)
@@ -179,6 +183,7 @@ class RackDetector(Node):
         sensing = MutuallyExclusiveCallbackGroup()
         serving = MutuallyExclusiveCallbackGroup()
         self._image_sub = PolledSubscription(self, Image, '/camera/color/image_raw', depth=1)
+        self._trigger = camera_trigger.CameraTrigger(self, params['camera_trigger_service'])
         self.create_subscription(CameraInfo, '/camera/color/camera_info', self._on_info,
                                  RELIABLE, callback_group=sensing)
         # Read when an image needs its pose (vial_common.polled), not a callback per 125 Hz
@@ -271,6 +276,7 @@ class RackDetector(Node):
         Or ``(None, None, reason)`` when none came within ``image_timeout``.
         """
         deadline = time.monotonic() + self._image_timeout
+        self._trigger.start()
         with self._cond:
             while True:
                 self._take_image()
@@ -281,6 +287,7 @@ class RackDetector(Node):
                     while not self._companions_ready(stamp) and time.monotonic() < grace:
                         self._cond.wait(0.002)      # the poses wake nothing: look again
                     return image, self._info_for(stamp), None
+                self._trigger.request()     # a triggered camera renders the frame asked for
                 left = deadline - time.monotonic()
                 if left <= 0.0:
                     break
