@@ -8,6 +8,11 @@ CPU time (``time.process_time``) as a share of the wall time.
 
     . tools/env.sh && python bench/clock_cost.py --seconds 20
     . tools/env.sh && python bench/clock_cost.py --seconds 20 --clock-rate 25
+    . tools/env.sh && python bench/clock_cost.py --seconds 20 \
+        --kinds 'QueueAwareExecutor(4),QueueAwareExecutor(4)+clock thread'
+
+The kind ``...+clock thread`` is that executor with the node's /clock taken by a thread of
+its own (``vial_common.threaded_clock``), as the stack's nodes take it.
 """
 
 import argparse
@@ -30,9 +35,14 @@ from rclpy.parameter import Parameter
 from rclpy.experimental import EventsExecutor
 from vial_common.executors import QueueAwareExecutor
 kind, seconds = sys.argv[1], float(sys.argv[2])
+label = kind
 rclpy.init()
 node = rclpy.create_node('clock_cost', parameter_overrides=[
     Parameter('use_sim_time', Parameter.Type.BOOL, True)])
+if kind.endswith('+clock thread'):
+    from vial_common.threaded_clock import take_clock_in_a_thread
+    take_clock_in_a_thread(node)
+    kind = kind[:-len('+clock thread')]
 executor = {'SingleThreadedExecutor': SingleThreadedExecutor,
             'QueueAwareExecutor(4)': lambda: QueueAwareExecutor(num_threads=4),
             'MultiThreadedExecutor(4)': lambda: MultiThreadedExecutor(num_threads=4),
@@ -51,12 +61,12 @@ time.sleep(3.0)                                   # discovery, the first /clock
 c0, w0, s0 = time.process_time(), time.monotonic(), node.get_clock().now().nanoseconds
 time.sleep(seconds)
 c1, w1, s1 = time.process_time(), time.monotonic(), node.get_clock().now().nanoseconds
-print(f'{kind}: CPU {c1 - c0:.2f} s in {w1 - w0:.1f} s wall ({100 * (c1 - c0) / (w1 - w0):.1f} '
+print(f'{label}: CPU {c1 - c0:.2f} s in {w1 - w0:.1f} s wall ({100 * (c1 - c0) / (w1 - w0):.1f} '
       f'% of a core); the node clock advanced {(s1 - s0) / 1e9:.1f} s', flush=True)
 os._exit(0)
 '''
 KINDS = ('SingleThreadedExecutor', 'QueueAwareExecutor(4)', 'MultiThreadedExecutor(4)',
-         'EventsExecutor')
+         'EventsExecutor', 'QueueAwareExecutor(4)+clock thread')
 
 
 def main():

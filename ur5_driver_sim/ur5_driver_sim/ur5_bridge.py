@@ -35,6 +35,7 @@ from vial_msgs.action import MoveLinear
 from vial_msgs.msg import MonitorHeartbeat, SceneTruth
 from vial_msgs.srv import GetScene, Gripper, ResetScene
 from vial_common.node_main import fail, run_node
+from vial_common.polled import ThreadedSubscription
 
 from ur5_driver_sim import arm_controller
 from ur5_driver_sim.bridge_messages import camera_info_msg, GRIPPER_STROKE
@@ -241,8 +242,12 @@ class Ur5Bridge(Node):
 
         services = MutuallyExclusiveCallbackGroup()
         waiting = ReentrantCallbackGroup()
-        self.create_subscription(MonitorHeartbeat, '/monitors/heartbeat', self._on_heartbeat,
-                                 QoSProfile(depth=100), callback_group=services)
+        # Heartbeats by a thread of their own (vial_common.polled), not the executor: in
+        # lockstep the simulation waits for one per armed sample, and the executor's round
+        # per message was part of every wait.
+        self._heartbeats = ThreadedSubscription(
+            self, MonitorHeartbeat, '/monitors/heartbeat', self._on_heartbeat, depth=100,
+            on_error=lambda e: fail(self, f'reading heartbeats: {e!r}'))
         self.create_service(Trigger, '/ur5/stop', self._on_stop, callback_group=services)
         self.create_service(Gripper, '/ur5/gripper', self._on_gripper, callback_group=waiting)
         self.create_service(ResetScene, '/sim/reset', self._on_reset, callback_group=waiting)

@@ -26,6 +26,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
 from vial_common.executors import QueueAwareExecutor
+from vial_common.polled import destroy_threaded
 
 
 # [s] How long the main thread waits for work before it looks at the signal flag again.
@@ -95,6 +96,8 @@ def run_node(make_node, name, start_errors, num_threads, close=None, args=None,
     finally:
         if node is not None and close is not None:
             close(node)
+        if node is not None:
+            destroy_threaded(node)      # the readers with threads of their own
         if executor is not None:
             executor.shutdown(timeout_sec=5.0)
         if node is not None:

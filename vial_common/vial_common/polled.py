@@ -16,7 +16,17 @@ not registered with the node's executor: nothing wakes on it. The middleware kee
 ``depth`` samples (KEEP_LAST); ``take`` deserialises what arrived since the last call.
 This relies on rclpy's subscription handle (``take_message``, what rclpy's own executor
 calls), created the way ``Node.create_subscription`` creates it (rclpy 7.1, Jazzy).
+
+A ``ThreadedSubscription`` is a polled subscription with a thread of its own that sleeps in
+an rcl wait set holding it alone and hands each message to a callback: for a stream that
+must be read as it comes (the /clock of a ``use_sim_time`` node, the wrench a force monitor
+acknowledges sample by sample) without the executor's round per message. Measured by
+``bench/clock_cost.py``: the 125 Hz /clock cost a node 6.6-9.6 % of a core through rclpy's
+executors, and this thread takes it for less (docs/benchmarks.md, "Speed: streams read by
+a thread of their own").
 """
+
+import logging
 
 import threading
 
@@ -84,3 +94,112 @@ class PolledSubscription:
             if self._handle is not None:
                 self._handle.destroy_when_not_in_use()
                 self._handle = None
+
+
+# [s] A threaded subscription's wait ends this often with nothing to take, to see whether
+# it was closed or the context shut down (a guard condition wakes it at once on close).
+WAIT_SLICE = 0.5
+# The node attribute listing its threaded subscriptions (see ``destroy_threaded``).
+THREADED_ATTRIBUTE = '_vial_threaded_subscriptions'
+
+
+def destroy_threaded(node):
+    """Stop and destroy every ThreadedSubscription made on ``node`` (idempotent)."""
+    for subscription in node.__dict__.pop(THREADED_ATTRIBUTE, []):
+        subscription.destroy()
+
+
+class ThreadedSubscription(PolledSubscription):
+    """A subscription whose messages a thread of its own takes and hands to ``callback``.
+
+    The callback runs in that thread, one message at a time, oldest first, outside every
+    callback group of the node: state it shares with the node's callbacks needs a lock.
+    Given ``lock``, the thread holds it while it takes messages and hands them over, so
+    that a node callback holding it may take pending messages itself (``take``) with the
+    order of the stream kept.
+    A callback that raises is logged with the message's topic and ``on_error(exception)`` is
+    called (default: none), and the thread ends: a node that cannot go on reading its
+    stream should say so (``vial_common.node_main.fail``), not read on half-broken.
+    With ``autostart`` false nothing is handed over before ``start()`` (a node whose
+    callback needs the rest of its constructor calls it last).
+    """
+
+    def __init__(self, node, msg_type, topic, callback, depth=10,
+                 reliability=QoSReliabilityPolicy.RELIABLE,
+                 durability=QoSDurabilityPolicy.VOLATILE, on_error=None, lock=None,
+                 autostart=True):
+        super().__init__(node, msg_type, topic, depth=depth, reliability=reliability,
+                         durability=durability)
+        self._callback = callback
+        self._callback_lock = lock if lock is not None else threading.Lock()
+        self._on_error = on_error
+        self._context = node.context
+        self._logger = node.get_logger()
+        with self._context.handle:
+            self._wake = _rclpy.GuardCondition(self._context.handle)
+        self._closed = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True,
+                                        name=f'threaded {topic}')
+        # vial_common.node_main.run_node stops the node's readers at its shutdown, before the
+        # node and the context go (a thread left in an rcl wait at exit is a crash risk).
+        node.__dict__.setdefault(THREADED_ATTRIBUTE, []).append(self)
+        if autostart:
+            self.start()
+
+    def start(self):
+        """Start handing messages over (once; those that arrived before are kept, up to
+        ``depth``)."""
+        if not self._thread.is_alive() and not self._closed.is_set():
+            self._thread.start()
+
+    def _wait(self, wait_set):
+        """Block in the wait set until a message, the guard or the slice; False once the
+        subscription or the context is gone."""
+        with self._lock:
+            handle = self._handle
+        if handle is None or self._closed.is_set() or not self._context.ok():
+            return False
+        try:
+            with handle, self._wake, self._context.handle:
+                wait_set.clear_entities()
+                wait_set.add_subscription(handle)
+                wait_set.add_guard_condition(self._wake)
+                wait_set.wait(int(WAIT_SLICE * 1e9))
+        except Exception:  # noqa: B902 - the handle destroyed, the context shut down
+            return False
+        return True
+
+    def _run(self):
+        with self._context.handle:
+            wait_set = _rclpy.WaitSet(1, 1, 0, 0, 0, 0, self._context.handle)
+        while self._wait(wait_set):
+            with self._callback_lock:
+                if not self._deliver():
+                    return
+
+    def _deliver(self):
+        """Hand what arrived to the callback; False when the reader must stop."""
+        for msg in self.take():
+            if self._closed.is_set():
+                return False
+            try:
+                self._callback(msg)
+            except Exception as e:  # noqa: B902 - reported, then the reader stops
+                self._logger.error(f'reading {self.topic}: {e!r}')
+                logging.getLogger(__name__).exception('callback of %s', self.topic)
+                if self._on_error is not None:
+                    self._on_error(e)
+                return False
+        return True
+
+    def destroy(self):
+        """Stop the thread (it finishes the callback it is in) and destroy the subscription."""
+        self._closed.set()
+        try:
+            with self._wake:
+                self._wake.trigger_guard_condition()
+        except Exception:  # noqa: B902 - already destroyed with the context
+            pass
+        if self._thread.ident is not None and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=2.0)
+        super().destroy()

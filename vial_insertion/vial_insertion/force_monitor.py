@@ -60,7 +60,7 @@ import time
 
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import InvalidHandle, InvalidParameterTypeException
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
@@ -69,7 +69,9 @@ from geometry_msgs.msg import Vector3, WrenchStamped
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from std_srvs.srv import SetBool, Trigger
 from vial_msgs.msg import ContactEvent, MonitorHeartbeat
-from vial_common.node_main import run_node
+from vial_common.node_main import fail, run_node
+from vial_common.polled import ThreadedSubscription
+from vial_common.threaded_clock import take_clock_in_a_thread
 
 from vial_insertion.force_logic import COMPARE_MODES, ForceEvent, ForceMonitorLogic
 from vial_insertion.force_logic import RefusedError
@@ -177,6 +179,7 @@ class ForceMonitor(Node):
 
         """
         super().__init__('force_monitor')
+        take_clock_in_a_thread(self)    # /clock without an executor round a message
         self._declare_parameters()
         get = self.get_parameter
         for name in ('wall_silence_timeout', 'stop_timeout'):
@@ -194,9 +197,9 @@ class ForceMonitor(Node):
         # samples of the contact that is being reported.
         self._lock = threading.Lock()
 
-        # One group per concern: samples and the silence check (which may wait for the stop);
-        # the services (which may wait for the samples to catch up); the /ur5/stop client,
-        # whose answer another executor thread then takes while the sample callback waits.
+        # One group per concern: the silence check (which may wait for the stop); the
+        # services (which may wait for the samples to catch up); the /ur5/stop client, whose
+        # answer an executor thread takes while the sample thread or the check waits.
         sensing = MutuallyExclusiveCallbackGroup()
         commands = MutuallyExclusiveCallbackGroup()
         stopping = MutuallyExclusiveCallbackGroup()
@@ -208,8 +211,14 @@ class ForceMonitor(Node):
             MonitorHeartbeat, '/monitors/heartbeat',
             QoSProfile(depth=100, reliability=QoSReliabilityPolicy.RELIABLE))
         self._stop = self.create_client(Trigger, '/ur5/stop', callback_group=stopping)
-        self._sub = self.create_subscription(WrenchStamped, WRENCH_TOPIC, self._on_wrench,
-                                             WRENCH_QOS, callback_group=sensing)
+        # Read by a thread of its own (vial_common.polled), not the executor: in lockstep
+        # the bridge waits for the acknowledgement of every armed sample, and the executor's
+        # round per message was most of this node's CPU and of that wait. The thread holds
+        # the node's lock while it hands samples over (the silence check takes them too).
+        self._sub = ThreadedSubscription(
+            self, WrenchStamped, WRENCH_TOPIC, self._take_sample, depth=WRENCH_QOS.depth,
+            reliability=WRENCH_QOS.reliability, durability=WRENCH_QOS.durability,
+            lock=self._lock, on_error=lambda e: fail(self, f'reading the wrench: {e!r}'))
         self.create_service(SetBool, '/force_monitor/arm', self._on_arm,
                             callback_group=commands)
         self.create_service(Trigger, '/force_monitor/zero', self._on_zero,
@@ -251,10 +260,6 @@ class ForceMonitor(Node):
             cusum_sigma_max=get('cusum_sigma_max').value)
 
     # Wrench samples --------------------------------------------------------------------
-
-    def _on_wrench(self, msg):
-        with self._lock:
-            self._take_sample(msg)
 
     def _take_sample(self, msg):
         self._last_wall = time.monotonic()
@@ -316,22 +321,12 @@ class ForceMonitor(Node):
     def _take_pending(self):
         """Process the samples waiting in the subscription's queue, up to its depth.
 
-        Called from the silence check, under the lock and in the samples' own exclusive
-        callback group, so no sample callback runs meanwhile; the executor finds nothing to
-        take for a sample handled here. Stops after an event (the monitor is then disarmed).
+        Called from the silence check under the lock, which the subscription's thread also
+        holds while it hands samples over: the order of the stream is kept. After an event
+        (the monitor is then disarmed) the rest are taken as samples of a disarmed monitor.
         """
-        sub = self._sub
-        for _ in range(WRENCH_QOS.depth):
-            try:
-                with sub.handle:
-                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
-            except InvalidHandle:     # shutting down
-                return
-            if taken is None:
-                return
-            self._take_sample(taken[0])
-            if not self._logic.armed:
-                return
+        for msg in self._sub.take():
+            self._take_sample(msg)
 
     # Events ----------------------------------------------------------------------------
 

@@ -50,6 +50,7 @@ from vial_msgs.msg import TrialResult
 from std_srvs.srv import Trigger
 from vial_msgs.srv import TriggerInsertion
 from vial_common.node_main import run_node
+from vial_common.threaded_clock import take_clock_in_a_thread
 
 from vial_insertion import aim_offset, modalities, ros_port, workflow
 
@@ -125,6 +126,7 @@ class Orchestrator(Node):
 
         """
         super().__init__('orchestrator')
+        take_clock_in_a_thread(self)    # /clock without an executor round a message
         try:
             self._declare_parameters()
         except ParameterException as e:

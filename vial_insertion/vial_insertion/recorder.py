@@ -51,6 +51,7 @@ from vial_msgs.msg import ContactEvent, RackDetection, SceneTruth, TactileContac
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from vial_common.node_main import run_node
+from vial_common.threaded_clock import take_clock_in_a_thread
 from vial_insertion import bagio
 
 # Topic -> (ROS type name, Python class, reliable?). Reliable for the sparse topics whose every
@@ -85,6 +86,7 @@ class Recorder(Node):
     def __init__(self):
         """Open the bag named by ``output`` and subscribe; ValueError on a bad parameter."""
         super().__init__('vial_recorder')
+        take_clock_in_a_thread(self)    # /clock without an executor round a message
         self.declare_parameter('output', '')
         self.declare_parameter('record_images', False)
         self.declare_parameter('topics', [''])

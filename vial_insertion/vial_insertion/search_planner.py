@@ -17,6 +17,7 @@ from rclpy.node import Node
 from geometry_msgs.msg import Point
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from vial_common.node_main import run_node
+from vial_common.threaded_clock import take_clock_in_a_thread
 from vial_msgs.srv import PlanSearch
 
 from vial_insertion.search import envelope_points, PAPER_SPACING, STRATEGIES
@@ -33,6 +34,7 @@ class SearchPlanner(Node):
 
         """
         super().__init__('search_planner')
+        take_clock_in_a_thread(self)    # /clock without an executor round a message
         try:
             self.declare_parameter('default_spacing', PAPER_SPACING, ParameterDescriptor(
                 description='search spacing S used when a request gives 0 [m]; the paper '

@@ -268,8 +268,8 @@ def test_detects_a_vacant_slot_and_publishes(ros_client, sensors, frames, detect
     assert fake.debug and fake.debug[-1].encoding == 'rgb8' and fake.debug[-1].width == 640
 
 
-def test_a_triggered_camera_is_asked_for_the_frame_the_detection_needs(ros_client, sensors,
-                                                                        frames):
+def test_a_triggered_camera_is_asked_for_the_frame_the_detection_needs(
+        ros_client, sensors, frames):
     # The simulated camera under vial_system renders only the frames asked for: the
     # detector asks through /camera/trigger and detects from the frame that comes.
     fake, client = sensors

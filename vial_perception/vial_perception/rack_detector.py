@@ -53,6 +53,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from vial_msgs.msg import RackDetection, SlotCandidate
 from vial_msgs.srv import DetectRack
 from vial_common.node_main import run_node
+from vial_common.threaded_clock import take_clock_in_a_thread
 from vial_common.polled import PolledSubscription
 
 from vial_perception import camera_trigger
@@ -148,6 +149,7 @@ class RackDetector(Node):
 
         """
         super().__init__('rack_detector')
+        take_clock_in_a_thread(self)    # /clock without an executor round a message
         self._declare_parameters()
         get = self.get_parameter
         params = {name: get(name).value for name in PARAMETERS}

@@ -112,7 +112,9 @@ from sensor_msgs.msg import Image
 from std_srvs.srv import SetBool, Trigger
 from vial_msgs.msg import ContactEvent, MonitorHeartbeat, TactileContact
 from vial_msgs.srv import CalibrateTactile
-from vial_common.node_main import run_node
+from vial_common.node_main import fail, run_node
+from vial_common.polled import ThreadedSubscription
+from vial_common.threaded_clock import take_clock_in_a_thread
 
 from vial_tactile import calibration
 from vial_tactile.pipeline import (ContactTracker, FrameError, NoReferenceError,
@@ -257,6 +259,7 @@ class DigitTracker(Node):
 
     def __init__(self):
         super().__init__('digit_tracker')
+        take_clock_in_a_thread(self)    # /clock without an executor round a message
         for name, (default, description, bounds) in PARAMETERS.items():
             self.declare_parameter(name, default, _descriptor(description, bounds))
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
@@ -302,12 +305,15 @@ class DigitTracker(Node):
             MonitorHeartbeat, '/monitors/heartbeat', reliable)
         self._subs = []
         for sensor in self._sensors.values():
-            sub = self.create_subscription(
-                Image, sensor.topic, lambda msg, s=sensor: self._on_frame(s, msg),
-                # Reliable, as ur5_bridge publishes the DIGITs: armed in lockstep, the bridge
-                # waits for every frame, and a best-effort reader that lost one held it.
-                QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE),
-                callback_group=MutuallyExclusiveCallbackGroup())
+            # Reliable, as ur5_bridge publishes the DIGITs: armed in lockstep, the bridge
+            # waits for every frame, and a best-effort reader that lost one held it. Each
+            # sensor's frames are read by a thread of its own (vial_common.polled), not the
+            # executor's round per 60 Hz frame.
+            sub = ThreadedSubscription(
+                self, Image, sensor.topic, lambda msg, s=sensor: self._on_frame(s, msg),
+                depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
+                on_error=lambda e, s=sensor: fail(self, f'reading {s.topic}: {e!r}'),
+                autostart=False)    # started once the node is whole (end of __init__)
             # The heartbeat names the topic the bridge publishes, remapping included.
             sensor.topic = sub.topic_name
             self._subs.append(sub)
@@ -332,6 +338,8 @@ class DigitTracker(Node):
             f"tracking {', '.join(s.topic for s in self._sensors.values())}; "
             f"deviation_threshold {p['deviation_threshold']:g}, silence_timeout "
             f"{p['silence_timeout']:g} s; call ~/capture_reference with the gripper open")
+        for sub in self._subs:
+            sub.start()
 
     def close(self):
         """Release any service still waiting for frames (at shutdown)."""

@@ -1,0 +1,138 @@
+"""ThreadedSubscription and the threaded /clock: a thread of its own reads the stream."""
+
+import threading
+import time
+
+import pytest
+import rclpy
+from rclpy.clock import ClockType
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, QoSReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import UInt32
+
+from vial_common.executors import QueueAwareExecutor
+from vial_common.polled import ThreadedSubscription
+from vial_common.threaded_clock import take_clock_in_a_thread
+
+pytestmark = pytest.mark.ros
+
+RELIABLE = QoSProfile(depth=50, reliability=QoSReliabilityPolicy.RELIABLE)
+
+
+@pytest.fixture
+def graph():
+    """A publishing node and a reading node, each in its own context; the reading node is
+    spun by an executor, as in a real node."""
+    contexts, nodes = [], []
+    for name, overrides in (('threaded_pub', []), ('threaded_sub', [
+            Parameter('use_sim_time', Parameter.Type.BOOL, True)])):
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx)
+        contexts.append(ctx)
+        nodes.append(rclpy.create_node(f'test_{name}', context=ctx,
+                                       parameter_overrides=overrides))
+    executor = QueueAwareExecutor(num_threads=2, context=contexts[1])
+    executor.add_node(nodes[1])
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    yield nodes
+    executor.shutdown(timeout_sec=5)
+    spinner.join(timeout=5)
+    for node, ctx in zip(nodes, contexts):
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def wait_for(condition, what, timeout=20.0):
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, what
+        time.sleep(0.01)
+
+
+def wait_matched(publisher, reader):
+    # Discovery is per side: samples published before both ends matched are lost.
+    wait_for(lambda: publisher.get_subscription_count() >= 1 and
+             reader.get_publisher_count() >= 1, 'never matched')
+
+
+def test_every_message_reaches_the_callback_in_order_in_the_readers_thread(graph):
+    pub_node, sub_node = graph
+    publisher = pub_node.create_publisher(UInt32, '/threaded_test/a', RELIABLE)
+    got, threads = [], set()
+
+    def on_message(msg):
+        got.append(msg.data)
+        threads.add(threading.current_thread().name)
+    reader = ThreadedSubscription(sub_node, UInt32, '/threaded_test/a', on_message, depth=50)
+    try:
+        wait_matched(publisher, reader)
+        # Not a subscription of the node's executor: nothing of it is in the node's list.
+        assert all(s.topic_name != '/threaded_test/a' for s in sub_node.subscriptions)
+        assert reader.topic_name == '/threaded_test/a'
+        for i in range(200):
+            publisher.publish(UInt32(data=i))
+            if i % 20 == 0:
+                time.sleep(0.01)
+        wait_for(lambda: len(got) >= 200, f'{len(got)} of 200 delivered')
+        assert got == list(range(200))
+        assert threads == {'threaded /threaded_test/a'}
+    finally:
+        reader.destroy()
+    # Destroyed: the thread has ended and nothing more is delivered.
+    assert not reader._thread.is_alive()
+    publisher.publish(UInt32(data=999))
+    time.sleep(0.3)
+    assert got[-1] == 199
+
+
+def test_a_callback_that_raises_is_reported_and_ends_the_reader(graph):
+    pub_node, sub_node = graph
+    publisher = pub_node.create_publisher(UInt32, '/threaded_test/b', RELIABLE)
+    errors, got = [], []
+
+    def on_message(msg):
+        got.append(msg.data)
+        if msg.data == 3:
+            raise ValueError('sample 3 is bad')
+    reader = ThreadedSubscription(sub_node, UInt32, '/threaded_test/b', on_message,
+                                  on_error=errors.append)
+    try:
+        wait_matched(publisher, reader)
+        for i in range(6):
+            publisher.publish(UInt32(data=i))
+            time.sleep(0.02)
+        wait_for(lambda: errors, 'no error reported')
+        assert isinstance(errors[0], ValueError) and 'sample 3' in str(errors[0])
+        reader._thread.join(timeout=2.0)
+        assert not reader._thread.is_alive() and got == [0, 1, 2, 3]
+    finally:
+        reader.destroy()
+
+
+def test_the_node_clock_follows_clock_read_by_its_own_thread(graph):
+    pub_node, sub_node = graph
+    take_clock_in_a_thread(sub_node)
+    take_clock_in_a_thread(sub_node)        # twice is once
+    assert all(s.topic_name != '/clock' for s in sub_node.subscriptions)
+    publisher = pub_node.create_publisher(Clock, '/clock', 10)
+    clock = sub_node.get_clock()
+    assert clock.clock_type == ClockType.ROS_TIME and clock.ros_time_is_active
+
+    def publish_until(seconds):
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = seconds, 500
+        deadline = time.monotonic() + 20.0
+        while clock.now().nanoseconds != seconds * 1_000_000_000 + 500:
+            assert time.monotonic() < deadline, f'the node clock is at {clock.now()}'
+            publisher.publish(msg)
+            time.sleep(0.01)
+    publish_until(42)
+    publish_until(43)
+    # use_sim_time false: system time, the subscription gone; true again: /clock again.
+    sub_node.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, False)])
+    assert not clock.ros_time_is_active and sub_node._time_source._clock_sub is None
+    assert abs(clock.now().nanoseconds * 1e-9 - time.time()) < 5.0
+    sub_node.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, True)])
+    publish_until(44)

@@ -1,0 +1,79 @@
+"""/clock read by a thread of the node's own, not through the executor.
+
+Under ``use_sim_time`` rclpy's TimeSource subscribes to /clock with a callback that the
+node's executor runs: at the bridge's 125 Hz every message cost each node about 0.5-0.8 ms
+of Python (``bench/clock_cost.py``: 6.6-9.6 % of a core for nothing but the clock), and
+five or six nodes of the graph paid it. ``take_clock_in_a_thread(node)`` makes the node's
+TimeSource take /clock with a ``vial_common.polled.ThreadedSubscription`` instead: the
+same topic, QoS (best effort, depth 1) and ``clock_callback``, so the node clock, its
+timers and ``use_sim_time`` changes at run time behave as before; only the thread differs.
+
+This swaps the class of the node's TimeSource for a subclass (rclpy 7.1 internals:
+``Node._time_source``, ``TimeSource._clock_sub``, ``_subscribe_to_clock_topic``); another
+rclpy is refused with a RuntimeError naming what is missing.
+"""
+
+from rclpy.qos import QoSReliabilityPolicy
+from rclpy.time_source import CLOCK_TOPIC, TimeSource
+from rosgraph_msgs.msg import Clock
+
+from vial_common.polled import ThreadedSubscription
+
+
+class _ThreadedTimeSource(TimeSource):
+    """rclpy's TimeSource, its /clock taken by a ThreadedSubscription."""
+
+    def _subscribe_to_clock_topic(self):
+        if self._clock_sub is None:
+            node = self._get_node()
+            if node is not None:
+                self._clock_sub = ThreadedSubscription(
+                    node, Clock, CLOCK_TOPIC, self.clock_callback, depth=1,
+                    reliability=QoSReliabilityPolicy.BEST_EFFORT)
+
+    def _drop_clock_subscription(self):
+        if self._clock_sub is not None:
+            self._clock_sub.destroy()
+            self._clock_sub = None
+
+    @property
+    def ros_time_is_active(self):
+        return self._ros_time_is_active
+
+    @ros_time_is_active.setter
+    def ros_time_is_active(self, enabled):
+        if self._ros_time_is_active == enabled:
+            return
+        self._ros_time_is_active = enabled
+        for clock in self._associated_clocks:
+            clock._set_ros_time_is_active(enabled)
+        if enabled:
+            self._subscribe_to_clock_topic()
+        else:
+            self._drop_clock_subscription()
+
+    def detach_node(self):
+        self._drop_clock_subscription()
+        self._node_weak_ref = None
+
+
+def take_clock_in_a_thread(node):
+    """Have ``node``'s TimeSource read /clock in a thread of its own (see the module doc).
+
+    Call it in the node's constructor; with ``use_sim_time`` false nothing subscribes until
+    it is set true.
+    """
+    source = getattr(node, '_time_source', None)
+    if not isinstance(source, TimeSource) or not all(
+            hasattr(source, name) for name in ('_clock_sub', '_subscribe_to_clock_topic',
+                                               '_ros_time_is_active', '_get_node')):
+        raise RuntimeError('this rclpy has no Node._time_source with _clock_sub: the clock '
+                           'thread relies on rclpy 7.1 (Jazzy) internals')
+    if type(source) is _ThreadedTimeSource:
+        return
+    if source._clock_sub is not None:
+        node.destroy_subscription(source._clock_sub)
+        source._clock_sub = None
+    source.__class__ = _ThreadedTimeSource
+    if source.ros_time_is_active:
+        source._subscribe_to_clock_topic()
