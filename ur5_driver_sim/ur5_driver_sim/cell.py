@@ -441,6 +441,18 @@ class Cell:
         self._pickup_body = pickup
         self._is_gripper = np.isin(m.geom_bodyid, gripper_bodies)
         self._is_target = m.geom_bodyid == target
+        # Bounding spheres (with contact margins) of the target rack's geoms and the vial: a
+        # control period whose start has the vial beyond every rack geom's sphere by more
+        # than it can travel in the period cannot make a vial-rack contact, and its substeps
+        # skip the contact scan of the peak force (27 us a substep in Python; it ran on every
+        # substep with any contact, the grasp's included). A rack that can move, or a geom
+        # without a bounding sphere (a plane), keeps the scan on every substep.
+        self._target_geoms = np.nonzero(self._is_target)[0]
+        self._target_reach = m.geom_rbound[self._target_geoms] + \
+            m.geom_margin[self._target_geoms]
+        self._vial_reach = float(m.geom_rbound[self._vial_geom] + m.geom_margin[self._vial_geom])
+        self._scan_always = bool(m.body_jntnum[target] > 0 or m.body_mocapid[target] >= 0 or
+                                 np.any(m.geom_rbound[self._target_geoms] <= 0.0))
         self._is_pickup = m.geom_bodyid == pickup
         self._is_bench = m.geom_bodyid == bench
 
@@ -601,13 +613,14 @@ class Cell:
         qd = np.clip((q1 - q0) / self.control_dt, -self._max_joint_speed, self._max_joint_speed)
         feed = self._ff_gain * qd
         n = self.substeps
+        scan = self._vial_may_touch_target()
         for k in range(n):
             # Targets come every control period; the servo interpolates between them.
             d.ctrl[self._arm_act] = q0 + (q1 - q0) * ((k + 1) / n) + feed
             self._ramp_gripper(self.physics_dt)
             d.ctrl[self._finger_act] = self._grip_setpoint
             mujoco.mj_step(m, d)
-            if d.ncon:
+            if scan and d.ncon:
                 force = self._vial_rack_force()
                 if force > self._peak_force:
                     self._peak_force = force
@@ -631,6 +644,21 @@ class Cell:
         # mj_contactForce is in the contact frame (rows: normal, tangents); the normal points
         # from geom1 to geom2, so this is the force geom1 exerts on geom2.
         return frame.T @ f[:3]
+
+    def _vial_may_touch_target(self):
+        """False only when no vial-rack contact can arise within the next control period.
+
+        The vial's bounding sphere must come within reach of a rack geom's: the gap now less
+        the distance the vial can close in one period (twice its speed, plus 20 mm) decides.
+        """
+        if self._scan_always:
+            return True
+        d = self.data
+        speed = float(np.linalg.norm(d.qvel[self._vial_dofadr:self._vial_dofadr + 3]))
+        travel = 0.02 + 2.0 * speed * self.control_dt
+        gaps = np.linalg.norm(d.geom_xpos[self._target_geoms] - d.geom_xpos[self._vial_geom],
+                              axis=1) - self._target_reach
+        return bool(gaps.min() < self._vial_reach + travel)
 
     def _vial_rack_force(self):
         """Return |total force| on the vial from the target rack and its vials [N]."""
