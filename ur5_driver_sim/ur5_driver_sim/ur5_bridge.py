@@ -82,6 +82,14 @@ class Ur5Bridge(Node):
         # executor thread that delivers the very heartbeat it waits for; with a camera and
         # the other nodes on two cores that made each sample's round trip 0.3-0.8 s.
         self._heartbeat_seen = threading.Event()
+        # Set by the simulation thread on the tick a running move ends or the fingers come
+        # to rest, so that the move's result and the gripper's answer leave at once rather
+        # than at the next look of a 20 ms (5 ms) poll: at real-time factor 0 the simulation
+        # ran on for that poll's wall time, and the trial's runtime grew with the host's speed.
+        self._move_over = threading.Event()
+        self._watch_move = False
+        self._fingers_still = threading.Event()
+        self._watch_fingers = False
         self._running = True
         # Each guarded move's contact onset, stop and rest, when a file is named for them.
         self._contact_path = self.get_parameter('contact_log').value
@@ -345,6 +353,7 @@ class Ur5Bridge(Node):
                     self._arm.after_step(self._true_force, self._sensed_force)
                     if self._contact_log is not None:
                         self._log_contact()
+                    self._wake_waiters()
                 self._pacer.wait(self.now())
         except Exception as e:  # noqa: B902 - a dead sim thread must say why, loudly
             if not self._running or not rclpy.ok(context=self.context):
@@ -354,6 +363,15 @@ class Ur5Bridge(Node):
             # Without its simulation the bridge answers nothing: it exits (status 1) so that
             # vial_system and a campaign see it gone, rather than moves that never end.
             fail(self, f'simulation thread died: {e!r}')
+
+    def _wake_waiters(self):
+        """Wake a move or gripper call whose motion ended in this tick (the lock held)."""
+        if self._watch_move and not self._arm.busy:
+            self._watch_move = False
+            self._move_over.set()
+        if self._watch_fingers and not self.cell.gripper_state()['moving']:
+            self._watch_fingers = False
+            self._fingers_still.set()
 
     def _stop_arm(self, code, message):
         """Stop the running move (the lock held); the contact log notes when it landed."""
@@ -556,6 +574,8 @@ class Ur5Bridge(Node):
                 with self._lock:
                     self._arm.start(target, goal.speed, goal.acceleration,
                                     force_mode_force=float(goal.force_mode_force))
+                    self._move_over.clear()
+                    self._watch_move = True
                     if goal.guarded and self._contact_log is not None:
                         self._contact_log.begin(self.now(), time.time())
             except (ValueError, arm_controller.MoveRejected) as e:
@@ -581,7 +601,7 @@ class Ur5Bridge(Node):
                     feedback.progress = self._arm.progress()
                     feedback.speed = self._arm.commanded_speed()
                 handle.publish_feedback(feedback)
-                time.sleep(0.02)
+                self._move_over.wait(0.02)      # feedback at 50 Hz, the end at once
             result.error_code = outcome.code
             result.success = outcome.success
             result.message = outcome.message
@@ -636,13 +656,15 @@ class Ur5Bridge(Node):
         with self._lock:
             self.cell.command_gripper(width, speed, force)
             deadline = self.cell.time + GRIPPER_STROKE[1] / speed + 1.0
+            self._fingers_still.clear()
+            self._watch_fingers = True
         while True:
             with self._lock:
                 state = self.cell.gripper_state()
                 now = self.cell.time
             if not state['moving'] or now > deadline:
                 break
-            time.sleep(0.005)
+            self._fingers_still.wait(0.005)
         response.width = float(state['width'])
         response.object_detected = bool(state['object_detected'])
         response.success = not state['moving']
