@@ -447,6 +447,7 @@ class Cell:
         # skip the contact scan of the peak force (27 us a substep in Python; it ran on every
         # substep with any contact, the grasp's included). A rack that can move, or a geom
         # without a bounding sphere (a plane), keeps the scan on every substep.
+        self._contact_buffer = np.zeros(6)     # mj_contactForce's output
         self._target_geoms = np.nonzero(self._is_target)[0]
         self._target_reach = m.geom_rbound[self._target_geoms] + \
             m.geom_margin[self._target_geoms]
@@ -636,14 +637,21 @@ class Cell:
             return np.zeros((0, 2), dtype=int)
         return self.data.contact.geom[:n]
 
-    def _contact_world_force(self, i):
-        """Return the force (3,) on geom2 of contact ``i`` from geom1, in base_link [N]."""
-        f = np.zeros(6)
-        mujoco.mj_contactForce(self.model, self.data, i, f)
-        frame = self.data.contact.frame[i].reshape(3, 3)
+    def _contact_world_forces(self, index):
+        """Return the forces (k, 3) on geom2 of the contacts ``index`` from geom1, in base_link
+        [N], row by row in the order given."""
+        d = self.data
+        local = self._contact_buffer
+        out = np.empty((len(index), 3))
+        for row, i in enumerate(index):
+            mujoco.mj_contactForce(self.model, d, int(i), local)
+            out[row] = local[:3]
         # mj_contactForce is in the contact frame (rows: normal, tangents); the normal points
-        # from geom1 to geom2, so this is the force geom1 exerts on geom2.
-        return frame.T @ f[:3]
+        # from geom1 to geom2, so this is the force geom1 exerts on geom2. One batched
+        # product for all contacts (the per-contact numpy calls cost 7 us each, 142 us a
+        # substep for a vial on a rim), the same arithmetic as frame.T @ f row by row.
+        frames = d.contact.frame[index].reshape(-1, 3, 3)
+        return np.matmul(frames.transpose(0, 2, 1), out[:, :, None])[:, :, 0]
 
     def _vial_may_touch_target(self):
         """False only when no vial-rack contact can arise within the next control period.
@@ -664,14 +672,15 @@ class Cell:
         """Return |total force| on the vial from the target rack and its vials [N]."""
         pairs = self._contacts()
         vial = self._vial_geom
-        total = np.zeros(3)
-        found = False
-        for i in np.nonzero(((pairs[:, 0] == vial) & self._is_target[pairs[:, 1]])
-                            | ((pairs[:, 1] == vial) & self._is_target[pairs[:, 0]]))[0]:
-            f = self._contact_world_force(i)
-            total += f if pairs[i, 1] == vial else -f
-            found = True
-        return float(np.linalg.norm(total)) if found else 0.0
+        on_vial = (pairs[:, 1] == vial) & self._is_target[pairs[:, 0]]
+        index = np.nonzero(on_vial | ((pairs[:, 0] == vial) & self._is_target[pairs[:, 1]]))[0]
+        if len(index) == 0:
+            return 0.0
+        forces = self._contact_world_forces(index)
+        forces[~on_vial[index]] *= -1.0     # the vial is geom1: the force on it is -f
+        # Rows summed in order from the first (numpy reduces axis 0 row after row), as the
+        # scalar loop did.
+        return float(np.linalg.norm(forces.sum(axis=0)))
 
     def _touching(self, geom_a, mask):
         pairs = self._contacts()
@@ -722,14 +731,14 @@ class Cell:
         if len(pairs) == 0:
             return force, torque
         in1, in2 = group[pairs[:, 0]], group[pairs[:, 1]]
+        index = np.nonzero(in1 != in2)[0]
+        if len(index) == 0:
+            return force, torque
         tcp = self.data.site_xpos[self._tcp_site]
-        for i in np.nonzero(in1 != in2)[0]:
-            f = self._contact_world_force(i)
-            if in1[i]:
-                f = -f
-            force += f
-            torque += np.cross(self.data.contact.pos[i] - tcp, f)
-        return force, torque
+        forces = self._contact_world_forces(index)
+        forces[in1[index]] *= -1.0          # the gripper is geom1: the force on it is -f
+        torques = np.cross(self.data.contact.pos[index] - tcp, forces)
+        return force + forces.sum(axis=0), torque + torques.sum(axis=0)
 
     # --- poses --------------------------------------------------------------------------------
 
