@@ -284,6 +284,7 @@ class Ur5Bridge(Node):
 
     def _reset_locked(self, seed):
         with self._lock:
+            self._truth_template = None     # the next /sim/truth is built from the new scene
             # The cell restarts its own clock at a reset; /clock must not jump back.
             self._time_base += self.cell.time
             truth = self.cell.reset(seed)
@@ -493,7 +494,7 @@ class Ur5Bridge(Node):
             self._publish_digits(stamp, t)
         if t + 1e-9 >= self._next_truth:
             self._next_truth = t + 1.0 / self.get_parameter('truth_rate').value
-            self._pub_truth.publish(self._truth_msg(self.cell.truth(), stamp))
+            self._pub_truth.publish(self._periodic_truth(stamp))
 
     def _publish_camera(self, stamp):
         # Rendered only for a subscriber (a render is ~38 ms of CPU: a cell run without the
@@ -517,6 +518,23 @@ class Ur5Bridge(Node):
             # An armed tracker holds the simulation until it has acknowledged this frame.
             self._gate.published(publisher.topic_name, t)
 
+    def _periodic_truth(self, stamp):
+        """The /sim/truth of now (the lock held), reusing the scene's fixed fields.
+
+        The rack, its slots and occupancy, the hand-eye error's mount and the seed change
+        only at a reset, which drops the message (``_reset_locked``, under the same lock);
+        the slot centres alone were most of the cost of a message built afresh at 25 Hz.
+        Publishing converts the message at once, so one object serves every publish.
+        """
+        truth = self.cell.truth()
+        msg = self._truth_template
+        if msg is None or msg.seed != int(truth['seed']):
+            msg = self._truth_template = self._truth_msg(truth, stamp)
+            return msg
+        msg.header.stamp = stamp
+        self._fill_dynamic_truth(msg, truth)
+        return msg
+
     def _truth_msg(self, truth, stamp):
         msg = SceneTruth()
         msg.header.stamp = stamp
@@ -530,6 +548,14 @@ class Ur5Bridge(Node):
         msg.slot_centres = [Point(x=float(c[0]), y=float(c[1]), z=float(c[2]))
                             for c in truth['slot_centres']]
         msg.slot_occupied = [bool(o) for o in truth['slot_occupied']]
+        msg.camera_mount = pose_msg(truth['camera_mount'])
+        msg.rack_height_error = float(truth['rack_height_error'])
+        self._fill_dynamic_truth(msg, truth)
+        return msg
+
+    @staticmethod
+    def _fill_dynamic_truth(msg, truth):
+        """The fields of a SceneTruth that change within a scene."""
         msg.vial_state = VIAL_STATES[truth['vial_state']]
         msg.vial_slot = int(truth['vial_slot'])
         msg.vial_pose = pose_msg(truth['vial_pose'])
@@ -540,9 +566,6 @@ class Ur5Bridge(Node):
         msg.camera_pose = pose_msg(truth['camera_pose'])
         e = truth['hand_eye_error']
         msg.hand_eye_error = Vector3(x=float(e[0]), y=float(e[1]), z=float(e[2]))
-        msg.camera_mount = pose_msg(truth['camera_mount'])
-        msg.rack_height_error = float(truth['rack_height_error'])
-        return msg
 
     # Monitors --------------------------------------------------------------------------
 

@@ -163,7 +163,9 @@ def aim_file(tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def rubber_system(tmp_path_factory, aim_file):
-    system = System(fingertips='rubber', real_time_factor=1.0,
+    # As fast as the host allows (lockstep keeps the outcome that of a paced run: the factor
+    # test below runs a trial at 1 too); each test that changes the factor puts 0 back.
+    system = System(fingertips='rubber', real_time_factor=0.0,
                     params={'orchestrator': {'aim_offset_file': str(aim_file)}},
                     log_dir=tmp_path_factory.mktemp('rubber_system'))
     with system:
@@ -275,7 +277,7 @@ def test_a_force_trials_outcome_does_not_change_with_the_real_time_factor(rubber
             outcomes[factor] = (result.success, result.attempts, result.failure_reason,
                                 result.target_slot)
     finally:
-        set_real_time_factor(ros_client, 1.0)
+        set_real_time_factor(ros_client, 0.0)
     assert outcomes[0.0] == outcomes[1.0], outcomes
     assert outcomes[0.0][1] == 2, outcomes      # the scene still makes one search step
 
@@ -351,7 +353,7 @@ def test_a_slow_approach_slows_the_last_millimetres_of_a_descent(rubber_system, 
             moving[clearance] = descent_moving_time(samples, 0.0445)
     finally:
         set_double(ros_client, 'orchestrator', 'motion.slow_approach_clearance', 0.0)
-        set_real_time_factor(ros_client, 1.0)
+        set_real_time_factor(ros_client, 0.0)
     paper, slow = results[0.0], results[0.003]
     assert paper.success and slow.success, (paper.message, slow.message)
     assert paper.attempts == slow.attempts == 1
@@ -388,7 +390,7 @@ def test_a_learned_offset_is_learned_from_a_search_aimed_with_next_and_reset(
                 learned = yaml.safe_load(aim_file.read_text())['offsets']['force']
     finally:
         set_bool(ros_client, 'orchestrator', 'aim.learn_offset', False)
-        set_real_time_factor(ros_client, 1.0)
+        set_real_time_factor(ros_client, 0.0)
     first, second = results
     assert first.attempts == 2, first.message
     # The sample is the search point the vial went in at, less the aim: one lattice step
@@ -423,7 +425,7 @@ def test_the_compliant_modality_inserts_in_force_mode_and_gently(rubber_system, 
         result = cell.result_of(handle).result.result
         check_against_truth(result, cell.fresh_truth(_seconds(result.header.stamp) + 0.5))
     finally:
-        set_real_time_factor(ros_client, 1.0)
+        set_real_time_factor(ros_client, 0.0)
     assert result.success, result.message
     assert 'zero' not in phases and 'descend' in phases
     assert result.peak_contact_force < 20.0, result.peak_contact_force

@@ -67,7 +67,8 @@ def test_an_unreadable_aim_offset_file_refuses_learning_trials_until_a_reset(
 
 @pytest.fixture(scope='module')
 def digit_system(tmp_path_factory):
-    system = System(fingertips='digit', real_time_factor=1.0,
+    # As fast as the host allows: lockstep holds the simulation for the trackers' frames.
+    system = System(fingertips='digit', real_time_factor=0.0,
                     log_dir=tmp_path_factory.mktemp('digit_system'))
     with system:
         yield system
