@@ -2,6 +2,7 @@
 
 import json
 import math
+import re
 import threading
 import time
 
@@ -548,10 +549,13 @@ def test_a_triggered_camera_renders_only_the_frame_asked_for(cell):
         asked = cell.sim_time()
         answer = cell._wait(trigger.call_async(Trigger.Request()), 10, '/camera/trigger')
         assert answer.success and 'will be rendered' in answer.message, answer.message
-        while cell.sim_time() < asked + 2.0:
+        due = float(re.search(r'due at t=([0-9.]+) s', answer.message).group(1))
+        while cell.sim_time() < due + 2.0:
             time.sleep(0.05)
         rendered = [t for t in images if t > start]
-        assert len(rendered) == 1 and asked <= rendered[0] <= asked + 0.5 + 1e-6, (asked,
-                                                                                   rendered)
+        # One frame: the first due when the request came (on the first 8 ms tick at or
+        # after its due time; the answer rounds the time to 1 ms).
+        assert len(rendered) == 1 and due - 0.001 <= rendered[0] <= due + 0.009, (
+            asked, due, rendered)
     finally:
         assert set_triggered(False).successful
