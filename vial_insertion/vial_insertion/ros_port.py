@@ -222,11 +222,12 @@ class RosCellPort:
         node.create_subscription(ContactEvent, '/digit_tracker/contact',
                                  lambda m: self._on_event('tactile', m), events,
                                  callback_group=group)
-        # The newest frames' contacts, for tactile_position (only the DIGIT system has them).
+        # The newest frames' contacts, for tactile_position (only the DIGIT system has them),
+        # read when it asks (vial_common.polled): 120 a simulated second, each a callback
+        # through the executor, had made this node's CPU twice that of a force trial's.
         self._contacts = collections.deque(maxlen=CONTACT_HISTORY)
-        node.create_subscription(TactileContact, '/tactile/contact', self._on_contact,
-                                 QoSProfile(depth=20, reliability=QoSReliabilityPolicy.RELIABLE),
-                                 callback_group=group)
+        self._contact_sub = PolledSubscription(node, TactileContact, '/tactile/contact',
+                                               depth=CONTACT_HISTORY)
 
     # Graph state -----------------------------------------------------------------------
 
@@ -293,11 +294,6 @@ class RosCellPort:
     def _on_event(self, monitor, msg):
         with self._cond:
             self._events[monitor].items.append(msg)
-            self._cond.notify_all()
-
-    def _on_contact(self, msg):
-        with self._cond:
-            self._contacts.append(msg)
             self._cond.notify_all()
 
     def _fresh(self, key, what, accept=None):
@@ -504,6 +500,7 @@ class RosCellPort:
         deadline = time.monotonic() + self._service_timeout
         with self._cond:
             while True:
+                self._contacts.extend(self._contact_sub.take())
                 fresh = [m for m in self._contacts if seconds_of(m.header.stamp) >= since]
                 position = in_hand_position(fresh, frames)
                 if position is not None:
@@ -513,7 +510,7 @@ class RosCellPort:
                     raise workflow.PortTimeout(
                         f'no /tactile/contact frame in contact newer than t = {since:.3f} s '
                         f'within {self._service_timeout:g} s')
-                self._cond.wait(min(left, 0.05))
+                self._cond.wait(min(left, 0.002))   # a polled frame wakes nothing
 
     def _event(self, monitor):
         events = self._events[monitor]

@@ -194,8 +194,8 @@ class TrackerClient:
     def __init__(self, node, sensor='left', timeout=30.0):
         """Create the clients and the /tactile/contact subscription on ``node``."""
         from rclpy.callback_groups import ReentrantCallbackGroup
-        from rclpy.qos import QoSProfile, QoSReliabilityPolicy
         from std_srvs.srv import Trigger
+        from vial_common.polled import PolledSubscription
         from vial_msgs.msg import TactileContact
         from vial_msgs.srv import CalibrateTactile
         self._node, self._sensor, self._timeout = node, sensor, timeout
@@ -208,17 +208,15 @@ class TrackerClient:
                               ('calibrate', CalibrateTactile))}
         self._cond = threading.Condition()
         self._contacts = []
-        node.create_subscription(
-            TactileContact, '/tactile/contact', self._on_contact,
-            QoSProfile(depth=50, reliability=QoSReliabilityPolicy.RELIABLE),
-            callback_group=group)
+        # Read when a sample asks (vial_common.polled), not a callback per frame: 120 frames a
+        # simulated second through this process's executor had cost it a third of a core.
+        self._contact_sub = PolledSubscription(node, TactileContact, '/tactile/contact',
+                                               depth=200)
 
-    def _on_contact(self, msg):
-        if msg.sensor == self._sensor:
-            with self._cond:
-                self._contacts.append(msg)
-                del self._contacts[:-200]
-                self._cond.notify_all()
+    def _take_contacts(self):
+        """The sensor's frames received since the last look, into ``_contacts``."""
+        self._contacts += [m for m in self._contact_sub.take() if m.sensor == self._sensor]
+        del self._contacts[:-200]
 
     def _call(self, name, request):
         client = self._clients[name]
@@ -265,6 +263,7 @@ class TrackerClient:
         deadline = time.monotonic() + self._timeout
         with self._cond:
             while True:
+                self._take_contacts()
                 fresh = [m for m in self._contacts
                          if seconds_of(m.header.stamp) >= now and m.in_contact and
                          m.calibrated]
@@ -274,7 +273,7 @@ class TrackerClient:
                     raise CalibrationError(f'fewer than {frames} calibrated frames in contact '
                                            f'from the {self._sensor} DIGIT in '
                                            f'{self._timeout:g} s')
-                self._cond.wait(0.05)
+                self._cond.wait(0.002)      # a polled frame wakes nothing
 
 
 def parse_mm(text, what):
@@ -332,6 +331,7 @@ def main(argv=None):
     import rclpy
     from rclpy.parameter import Parameter
     from vial_common.executors import QueueAwareExecutor
+    from vial_common.threaded_clock import take_clock_in_a_thread
     from vial_insertion.ros_port import RosCellPort
     from vial_insertion.system import System, SystemStartError
     # Always named, so that the simulated cell's shipped calibration is never rewritten.
@@ -347,6 +347,7 @@ def main(argv=None):
             node = rclpy.create_node('vial_calibrate_tactile', context=context,
                                      parameter_overrides=[Parameter('use_sim_time',
                                                                     value=True)])
+            take_clock_in_a_thread(node)
             executor = QueueAwareExecutor(num_threads=3, context=context)
             executor.add_node(node)
             spinner = threading.Thread(target=executor.spin, daemon=True)
