@@ -454,6 +454,7 @@ class Cell:
         self._vial_reach = float(m.geom_rbound[self._vial_geom] + m.geom_margin[self._vial_geom])
         self._scan_always = bool(m.body_jntnum[target] > 0 or m.body_mocapid[target] >= 0 or
                                  np.any(m.geom_rbound[self._target_geoms] <= 0.0))
+        self._target_sphere = None      # set at each reset (_sphere_around_target)
         self._is_pickup = m.geom_bodyid == pickup
         self._is_bench = m.geom_bodyid == bench
 
@@ -488,6 +489,7 @@ class Cell:
         d.ctrl[self._finger_act] = open_half
         mujoco.mj_forward(m, d)
         self._peak_force = 0.0
+        self._target_sphere = self._sphere_around_target()
         self._grasped = False
         self._grasp_offset = 0.0
         self._update_grasp()
@@ -653,20 +655,32 @@ class Cell:
         frames = d.contact.frame[index].reshape(-1, 3, 3)
         return np.matmul(frames.transpose(0, 2, 1), out[:, :, None])[:, :, 0]
 
+    def _sphere_around_target(self):
+        """(centre, radius) of a sphere holding every target rack geom's bounding sphere and
+        contact margin, where the scene puts the rack (it does not move within a scene)."""
+        if self._scan_always:
+            return None
+        xpos = self.data.geom_xpos[self._target_geoms]
+        centre = xpos.mean(axis=0)
+        radius = float(np.max(np.linalg.norm(xpos - centre, axis=1) + self._target_reach))
+        return centre, radius
+
     def _vial_may_touch_target(self):
         """False only when no vial-rack contact can arise within the next control period.
 
-        The vial's bounding sphere must come within reach of a rack geom's: the gap now less
-        the distance the vial can close in one period (twice its speed, plus 20 mm) decides.
+        The vial's bounding sphere must come within reach of the rack's (one sphere holding
+        every rack geom's, set at the reset: a per-geom test over the 943 geoms of the
+        reference rack cost 84 us a tick): the gap now less the distance the vial can close
+        in one period (twice its speed, plus 20 mm) decides.
         """
-        if self._scan_always:
+        if self._target_sphere is None:
             return True
         d = self.data
+        centre, radius = self._target_sphere
         speed = float(np.linalg.norm(d.qvel[self._vial_dofadr:self._vial_dofadr + 3]))
         travel = 0.02 + 2.0 * speed * self.control_dt
-        gaps = np.linalg.norm(d.geom_xpos[self._target_geoms] - d.geom_xpos[self._vial_geom],
-                              axis=1) - self._target_reach
-        return bool(gaps.min() < self._vial_reach + travel)
+        gap = float(np.linalg.norm(d.geom_xpos[self._vial_geom] - centre)) - radius
+        return gap < self._vial_reach + travel
 
     def _vial_rack_force(self):
         """Return |total force| on the vial from the target rack and its vials [N]."""
