@@ -49,19 +49,20 @@ os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(
     pathlib.Path(__file__).resolve().parent / 'vial_common' / 'config' / 'fastdds_profile.xml'))
 
 
-# The test modules that take longest, longest first (seconds of a serial run on this 2-core
-# machine, 2026-12-23). pytest.ini runs the suite on two xdist workers, a module to a worker
-# (`--dist loadfile`, so module-scoped cells start once) in collection order
-# (`--no-loadscope-reorder`): these go first so that none of them is left to run alone at the
-# end while the other worker idles. A module not listed keeps its place after them.
+# The test modules that take longest, longest first (seconds of their tests in a two-worker
+# fresh-clone run on this 2-core machine, 2026-12-24, code of 14d488c). pytest.ini runs the
+# suite on two xdist workers, a module to a worker (`--dist loadfile`, so module-scoped cells
+# start once) in collection order (`--no-loadscope-reorder`): these go first so that none of
+# them is left to run alone at the end while the other worker idles. A module not listed keeps
+# its place after them.
 SLOWEST_MODULES = (
-    'vial_insertion/test/test_campaign.py',             # 199 s
-    'vial_insertion/test/test_tactile_calibration.py',  # 117 s
-    'vial_insertion/test/test_orchestrator.py',         # 128 s
-    'vial_insertion/test/test_orchestrator_digit.py',   # 96 s
-    'ur5_driver_sim/test/test_bridge_urscript.py',      # 75 s
-    'ur5_driver_sim/test/test_bridge.py',               # 57 s
-    'vial_perception/test/test_calibrate_hand_eye_node.py',  # 43 s
+    'vial_insertion/test/test_campaign.py',             # 172 s
+    'vial_insertion/test/test_tactile_calibration.py',  # 126 s
+    'vial_insertion/test/test_orchestrator.py',         # 156 s (at real-time factor 1 then)
+    'vial_insertion/test/test_orchestrator_digit.py',   # 59 s (likewise)
+    'ur5_driver_sim/test/test_bridge_urscript.py',      # 67 s
+    'ur5_driver_sim/test/test_bridge.py',               # 55 s
+    'vial_perception/test/test_calibrate_hand_eye_node.py',  # 37 s
 )
 
 

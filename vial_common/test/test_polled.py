@@ -1,15 +1,14 @@
 """PolledSubscription: a real subscription of its node, read on demand, never woken."""
 
-import threading
 import time
 
 import pytest
-import rclpy
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 from std_msgs.msg import UInt32
 
-from vial_common.executors import QueueAwareExecutor
 from vial_common.polled import PolledSubscription
+
+from two_nodes import two_nodes   # this folder's helper
 
 pytestmark = pytest.mark.ros
 
@@ -18,22 +17,8 @@ pytestmark = pytest.mark.ros
 def graph():
     """A publishing node and a polling node, each in its own context; the polling node is
     spun by an executor (as in a real node), which must never run anything for the poll."""
-    contexts, nodes = [], []
-    for name in ('polled_pub', 'polled_sub'):
-        ctx = rclpy.Context()
-        rclpy.init(context=ctx)
-        contexts.append(ctx)
-        nodes.append(rclpy.create_node(f'test_{name}', context=ctx))
-    executor = QueueAwareExecutor(num_threads=2, context=contexts[1])
-    executor.add_node(nodes[1])
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
-    yield nodes
-    executor.shutdown(timeout_sec=5)
-    spinner.join(timeout=5)
-    for node, ctx in zip(nodes, contexts):
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+    with two_nodes('polled_pub', 'polled_sub') as nodes:
+        yield nodes
 
 
 def wait_matched(publisher, polled, timeout=20.0):

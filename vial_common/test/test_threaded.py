@@ -4,16 +4,16 @@ import threading
 import time
 
 import pytest
-import rclpy
 from rclpy.clock import ClockType
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, QoSReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import UInt32
 
-from vial_common.executors import QueueAwareExecutor
 from vial_common.polled import ThreadedSubscription
 from vial_common.threaded_clock import take_clock_in_a_thread
+
+from two_nodes import two_nodes   # this folder's helper
 
 pytestmark = pytest.mark.ros
 
@@ -22,26 +22,11 @@ RELIABLE = QoSProfile(depth=50, reliability=QoSReliabilityPolicy.RELIABLE)
 
 @pytest.fixture
 def graph():
-    """A publishing node and a reading node, each in its own context; the reading node is
-    spun by an executor, as in a real node."""
-    contexts, nodes = [], []
-    for name, overrides in (('threaded_pub', []), ('threaded_sub', [
-            Parameter('use_sim_time', Parameter.Type.BOOL, True)])):
-        ctx = rclpy.Context()
-        rclpy.init(context=ctx)
-        contexts.append(ctx)
-        nodes.append(rclpy.create_node(f'test_{name}', context=ctx,
-                                       parameter_overrides=overrides))
-    executor = QueueAwareExecutor(num_threads=2, context=contexts[1])
-    executor.add_node(nodes[1])
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
-    yield nodes
-    executor.shutdown(timeout_sec=5)
-    spinner.join(timeout=5)
-    for node, ctx in zip(nodes, contexts):
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+    """A publishing node and a reading node (use_sim_time), each in its own context; the
+    reading node is spun by an executor, as in a real node."""
+    with two_nodes('threaded_pub', 'threaded_sub', [
+            Parameter('use_sim_time', Parameter.Type.BOOL, True)]) as nodes:
+        yield nodes
 
 
 def wait_for(condition, what, timeout=20.0):
