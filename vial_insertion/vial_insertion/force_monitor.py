@@ -34,9 +34,10 @@ Decisions documented here:
   last sample arrived. Arming is refused on a stream that is already silent by either. The
   sample-time limit only counts once no sample has come for ``BACKLOG_GRACE`` of wall time.
 - Before the check judges, it takes and processes every sample already waiting in the
-  subscription's queue (the check and the samples share one exclusive callback group, so this
-  cannot race the sample callback). After this process was starved (a loaded host), the
-  executor may run the overdue timer before the sample callbacks that piled up meanwhile; a
+  subscription's queue (the samples' own thread, ``vial_common.polled.ThreadedSubscription``,
+  hands them over holding the node's lock, which the check holds too: the two never race and
+  the stream's order is kept). After this process was starved (a loaded host), the timer may
+  run before the samples that piled up meanwhile are handed over; a
   sample that reached the process is not silence, and without this the check would count the
   backlog (the clock runs ahead of it, up to ``silence_timeout`` right after arming a monitor
   that lagged a free-running bridge) as a silent sensor and stop the arm.

@@ -70,10 +70,10 @@ Silence
     of the other sensors and by a timer every tenth of the timeout, and declared silent at
     the second consecutive check that finds it within two timer periods of the timeout: the
     report comes at most ``silence_timeout`` after the last frame, and frames that arrived
-    during a stall of this process but still wait in the executor are not taken for
+    during a stall of this process but still wait to be handed over are not taken for
     silence. A frame of another sensor declares it at once when the frames' own stamps show
     the gap too (the frame being processed is stamped that much after the silent sensor's
-    newest one): a frame still waiting in the executor carries an older stamp, so the stamps
+    newest one): a frame still waiting to be handed over carries an older stamp, so the stamps
     cannot mistake a stall of this process for silence. While armed in lockstep, simulated
     time cannot pass a frame before this node has acknowledged it, so that check on the
     other sensors' frames catches a silent sensor at the same simulated time on any host,
@@ -289,11 +289,11 @@ class DigitTracker(Node):
         self._job = None
         self._samples = []
 
-        # Each sensor's frames in a group of their own: in one shared exclusive group the
-        # executor serves the subscription created first whenever both have frames waiting,
-        # so a backlog on one sensor starves the other, which then looks silent. The lock
-        # orders what they share. Services wait for frames, so they run beside them
-        # (reentrant); the stop's answer must be handled while a frame callback waits for it.
+        # Each sensor's frames in a thread of their own (below): in one shared exclusive
+        # callback group the executor served the subscription created first whenever both
+        # had frames waiting, so a backlog on one sensor starved the other, which then looked
+        # silent. The lock orders what they share. Services wait for frames, so they run
+        # beside them (reentrant); the stop's answer must be handled while a frame waits.
         checks = MutuallyExclusiveCallbackGroup()
         services = ReentrantCallbackGroup()
         self._stop_client = self.create_client(
@@ -689,7 +689,7 @@ class DigitTracker(Node):
                 continue
             elif not sensor.overdue and not self._stamps_show_gap(stamp, sensor, timeout):
                 # Late at one check only: after a stall of this process, a check can run
-                # before frames that arrived meanwhile and still wait in the executor, so
+                # before frames that arrived meanwhile and still wait to be handed over, so
                 # wait for one more (the report still comes before the timeout has passed),
                 # unless this check is a frame whose stamp shows the gap as well.
                 sensor.overdue = True
