@@ -427,6 +427,8 @@ def test_guarded_move_without_monitor_is_refused(cell):
     ({'max_tool_speed': 3.0}, 'max_tool_speed must be > 0 and <= 1'),
     ({'contact_log': '/nonexistent/contacts.jsonl'}, 'contact_log: cannot write'),
     ({'clock_rate': -5.0}, 'clock_rate must be > 0'),
+    ({'camera_trigger': 3}, 'parameter camera_trigger refused'),
+    ({'lockstep': 'often'}, 'parameter lockstep refused'),
 ])
 def test_bad_scenario_is_refused_at_start(nodes, params, key):
     proc = nodes.start('ur5_driver_sim', 'ur5_bridge', params=params)

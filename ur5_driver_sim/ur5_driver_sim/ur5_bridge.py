@@ -21,6 +21,7 @@ import numpy as np
 import rclpy
 from rclpy.action import ActionServer, CancelResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile
 from rclpy.qos import QoSReliabilityPolicy
@@ -142,7 +143,12 @@ class Ur5Bridge(Node):
 
     def _declare_parameters(self):
         def declare(name, default, description):
-            self.declare_parameter(name, default, ParameterDescriptor(description=description))
+            try:
+                self.declare_parameter(name, default,
+                                       ParameterDescriptor(description=description))
+            except ParameterException as e:     # a value of the wrong type: a start error
+                detail = e.args[0] if e.args else str(e)
+                raise RuntimeError(f'parameter {name} refused: {detail}') from None
 
         declare('backend', 'mujoco', "'mujoco' (simulated cell) or 'urscript' (real UR5)")
         declare('scenario', 'reference', 'scenario name in config/scenarios or a YAML path')
