@@ -409,6 +409,9 @@ def test_a_learned_offset_is_learned_from_a_search_aimed_with_next_and_reset(
     assert answer.success and yaml.safe_load(aim_file.read_text())['offsets'] == {}
 
 
+COMPLIANT_ATTEMPTS = 19
+
+
 def test_the_compliant_modality_inserts_in_force_mode_and_gently(rubber_system, ros_client):
     # Beyond the paper (modality compliant): its descents in the mujoco backend's force mode,
     # no monitor zeroed or armed. Scene FACTOR_SEED: the force method's first descent stops on
@@ -420,7 +423,11 @@ def test_the_compliant_modality_inserts_in_force_mode_and_gently(rubber_system, 
         set_real_time_factor(ros_client, 0.0)
         cell.reset(FACTOR_SEED)
         phases = []
-        handle = cell.send('compliant', MAX_ATTEMPTS,
+        # Two rings of the hexagonal search (1 + 6 + 12 points): at factor 0 the vial's place
+        # in the rubber grasp follows the host's timing, and one fresh clone's trial of this
+        # scene met the rim at all six points of the first ring (2026-12-24; it goes in at the
+        # second descent in the other runs of that day).
+        handle = cell.send('compliant', COMPLIANT_ATTEMPTS,
                            feedback=lambda f: phases.append(f.feedback.phase))
         result = cell.result_of(handle).result.result
         check_against_truth(result, cell.fresh_truth(_seconds(result.header.stamp) + 0.5))
