@@ -541,6 +541,11 @@ def test_a_triggered_camera_renders_only_the_frame_asked_for(cell):
         return cell._wait(params.call_async(request), 10, 'set_parameters').results[0]
 
     try:
+        # Not a bool: refused, and the camera streams on.
+        value = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=1)
+        refused = cell._wait(params.call_async(SetParameters.Request(parameters=[
+            Parameter(name='camera_trigger', value=value)])), 10, 'set_parameters').results[0]
+        assert not refused.successful and "expected 'Type.BOOL'" in refused.reason, refused.reason
         assert set_triggered(True).successful
         time.sleep(0.5)                 # a frame rendered before the change may be in flight
         start = cell.sim_time()

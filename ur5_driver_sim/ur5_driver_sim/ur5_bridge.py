@@ -272,9 +272,9 @@ class Ur5Bridge(Node):
             callback_group=waiting)
         self._camera_rate = float(self.get_parameter('camera_rate').value)
         self._next_camera = 0.0
+        # A bool: rclpy refuses another type at start (a start error, _declare_parameters)
+        # and at run time (before _on_set_parameters is asked).
         self._camera_trigger = self.get_parameter('camera_trigger').value
-        if not isinstance(self._camera_trigger, bool):
-            raise RuntimeError(f'camera_trigger must be a bool, got {self._camera_trigger!r}')
         self._camera_requested = False      # a /camera/trigger waits for its frame
         self.create_service(Trigger, '/camera/trigger', self._on_camera_trigger,
                             callback_group=services)
@@ -328,9 +328,6 @@ class Ur5Bridge(Node):
             elif p.name == 'camera_rate':
                 self._camera_rate = float(p.value)
             elif p.name == 'camera_trigger':
-                if not isinstance(p.value, bool):
-                    return SetParametersResult(
-                        successful=False, reason=f'camera_trigger must be a bool, got {p.value!r}')
                 with self._lock:
                     self._camera_trigger = p.value
             elif p.name == 'digit_rate':

@@ -121,3 +121,42 @@ def test_the_node_clock_follows_clock_read_by_its_own_thread(graph):
     assert abs(clock.now().nanoseconds * 1e-9 - time.time()) < 5.0
     sub_node.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, True)])
     publish_until(44)
+
+
+def test_nothing_is_handed_over_before_start_and_what_came_is_kept(graph):
+    pub_node, sub_node = graph
+    publisher = pub_node.create_publisher(UInt32, '/threaded_test/c', RELIABLE)
+    got = []
+    reader = ThreadedSubscription(sub_node, UInt32, '/threaded_test/c',
+                                  lambda m: got.append(m.data), depth=10, autostart=False)
+    try:
+        wait_matched(publisher, reader)
+        for i in range(3):
+            publisher.publish(UInt32(data=i))
+        time.sleep(0.3)
+        assert got == []                # not started: kept by the middleware
+        reader.start()
+        wait_for(lambda: len(got) >= 3, f'{got} after start')
+        assert got == [0, 1, 2]
+    finally:
+        reader.destroy()
+
+
+def test_a_wait_that_fails_while_open_is_reported(graph):
+    # The reader's wait raising (here: its handle destroyed under it, as a bug would) ends
+    # the thread through on_error, not silently.
+    pub_node, sub_node = graph
+    errors = []
+    reader = ThreadedSubscription(sub_node, UInt32, '/threaded_test/d', lambda m: None,
+                                  on_error=errors.append, autostart=False)
+
+    class BrokenWaitSet:
+        def clear_entities(self):
+            raise RuntimeError('the wait set is broken')
+    try:
+        assert reader._wait(BrokenWaitSet()) is False
+        assert len(errors) == 1 and 'broken' in str(errors[0])
+        reader._closed.set()            # closed: the same failure is the expected end
+        assert reader._wait(BrokenWaitSet()) is False and len(errors) == 1
+    finally:
+        reader.destroy()

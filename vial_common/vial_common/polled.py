@@ -117,9 +117,10 @@ class ThreadedSubscription(PolledSubscription):
     Given ``lock``, the thread holds it while it takes messages and hands them over, so
     that a node callback holding it may take pending messages itself (``take``) with the
     order of the stream kept.
-    A callback that raises is logged with the message's topic and ``on_error(exception)`` is
-    called (default: none), and the thread ends: a node that cannot go on reading its
-    stream should say so (``vial_common.node_main.fail``), not read on half-broken.
+    A callback that raises (or a wait that fails while the reader is open) is logged with
+    the topic and ``on_error(exception)`` is called (default: none), and the thread ends: a
+    node that cannot go on reading its stream should say so (``vial_common.node_main.fail``),
+    not read on half-broken.
     With ``autostart`` false nothing is handed over before ``start()`` (a node whose
     callback needs the rest of its constructor calls it last).
     """
@@ -165,9 +166,18 @@ class ThreadedSubscription(PolledSubscription):
                 wait_set.add_subscription(handle)
                 wait_set.add_guard_condition(self._wake)
                 wait_set.wait(int(WAIT_SLICE * 1e9))
-        except Exception:  # noqa: B902 - the handle destroyed, the context shut down
+        except Exception as e:  # noqa: B902 - expected when closed or shut down, else reported
+            if not self._closed.is_set() and self._context.ok():
+                self._report(e)
             return False
         return True
+
+    def _report(self, e):
+        """Say the reader stops on ``e`` (logged, then ``on_error``)."""
+        self._logger.error(f'reading {self.topic}: {e!r}; this reader stops')
+        logging.getLogger(__name__).error('reader of %s stops', self.topic, exc_info=e)
+        if self._on_error is not None:
+            self._on_error(e)
 
     def _run(self):
         with self._context.handle:
@@ -185,10 +195,7 @@ class ThreadedSubscription(PolledSubscription):
             try:
                 self._callback(msg)
             except Exception as e:  # noqa: B902 - reported, then the reader stops
-                self._logger.error(f'reading {self.topic}: {e!r}')
-                logging.getLogger(__name__).exception('callback of %s', self.topic)
-                if self._on_error is not None:
-                    self._on_error(e)
+                self._report(e)
                 return False
         return True
 

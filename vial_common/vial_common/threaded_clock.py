@@ -17,6 +17,7 @@ from rclpy.qos import QoSReliabilityPolicy
 from rclpy.time_source import CLOCK_TOPIC, TimeSource
 from rosgraph_msgs.msg import Clock
 
+from vial_common.node_main import fail
 from vial_common.polled import ThreadedSubscription
 
 
@@ -27,9 +28,12 @@ class _ThreadedTimeSource(TimeSource):
         if self._clock_sub is None:
             node = self._get_node()
             if node is not None:
+                # A node whose clock stopped cannot work in simulated time: it stops, saying
+                # why (vial_common.node_main.fail), rather than running on a frozen clock.
                 self._clock_sub = ThreadedSubscription(
                     node, Clock, CLOCK_TOPIC, self.clock_callback, depth=1,
-                    reliability=QoSReliabilityPolicy.BEST_EFFORT)
+                    reliability=QoSReliabilityPolicy.BEST_EFFORT,
+                    on_error=lambda e: fail(node, f'reading /clock: {e!r}'))
 
     def _drop_clock_subscription(self):
         if self._clock_sub is not None:

@@ -62,3 +62,13 @@ def test_a_camera_that_serves_no_trigger_is_never_asked():
 def test_a_period_that_is_not_positive_is_refused():
     with pytest.raises(ValueError, match='period must be > 0'):
         CameraTrigger(FakeNode(), period=0.0)
+
+
+def test_a_service_name_that_is_not_one_is_refused_as_a_value_error():
+    from rclpy.exceptions import InvalidServiceNameException
+
+    class RefusingNode(FakeNode):
+        def create_client(self, srv_type, name):
+            raise InvalidServiceNameException(name, 'bad characters', 3)
+    with pytest.raises(ValueError, match="camera trigger service 'bad name!'"):
+        CameraTrigger(RefusingNode(), service='bad name!')

@@ -14,6 +14,7 @@ the reader asks again). The answer is not waited for: the frame is the answer.
 
 import time
 
+from rclpy.exceptions import NameValidationException
 from std_srvs.srv import Trigger
 
 DEFAULT_SERVICE = '/camera/trigger'
@@ -25,10 +26,19 @@ class CameraTrigger:
 
     def __init__(self, node, service=DEFAULT_SERVICE, period=DEFAULT_PERIOD,
                  clock=time.monotonic):
-        """``service``: the trigger service; '' asks nothing (a streaming camera only)."""
+        """``service``: the trigger service; '' asks nothing (a streaming camera only).
+
+        Raises:
+            ValueError: ``period`` not > 0, or ``service`` not a valid service name.
+
+        """
         if not period > 0.0:
             raise ValueError(f'period must be > 0 s, got {period!r}')
-        self._client = node.create_client(Trigger, service) if service else None
+        try:
+            self._client = node.create_client(Trigger, service) if service else None
+        except NameValidationException as e:    # a start error of the reader, not a traceback
+            raise ValueError(f'camera trigger service {service!r} is not a valid service '
+                             f'name: {e}') from None
         self._period = float(period)
         self._clock = clock
         self._last = None
