@@ -442,11 +442,12 @@ class Cell:
         self._is_gripper = np.isin(m.geom_bodyid, gripper_bodies)
         self._is_target = m.geom_bodyid == target
         # Bounding spheres (with contact margins) of the target rack's geoms and the vial: a
-        # control period whose start has the vial beyond every rack geom's sphere by more
-        # than it can travel in the period cannot make a vial-rack contact, and its substeps
-        # skip the contact scan of the peak force (27 us a substep in Python; it ran on every
-        # substep with any contact, the grasp's included). A rack that can move, or a geom
-        # without a bounding sphere (a plane), keeps the scan on every substep.
+        # control period whose start has the vial's sphere farther from the sphere around
+        # the whole rack (``_sphere_around_target``) than it can travel in the period cannot
+        # make a vial-rack contact, and its substeps skip the contact scan of the peak force
+        # (27 us a substep in Python; it ran on every substep with any contact, the grasp's
+        # included). A rack that can move, or a geom without a bounding sphere (a plane),
+        # keeps the scan on every substep.
         self._contact_buffer = np.zeros(6)     # mj_contactForce's output
         self._target_geoms = np.nonzero(self._is_target)[0]
         self._target_reach = m.geom_rbound[self._target_geoms] + \
