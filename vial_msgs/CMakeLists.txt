@@ -18,6 +18,7 @@ set(msg_files
   "msg/TrialResult.msg"
 )
 set(srv_files
+  "srv/AdvanceTime.srv"
   "srv/CalibrateTactile.srv"
   "srv/DetectRack.srv"
   "srv/Gripper.srv"

@@ -23,5 +23,7 @@ ur5_bridge:
     guard_wait: 3.0              # [s wall] a guarded move waits this long for an armed monitor
                                  # (1 s was once too short on a loaded host: the arming heartbeat
                                  # arrived after the refusal)
+    hold_timeout: 30.0           # [s wall] time held by /sim/hold with no command this long runs
+                                 # free again (its client is gone)
     contact_log: ''              # a file: a JSON line a guarded move (contact onset, stop, rest,
                                  # peak force), for bench/stop_latency.py --trial; '' = off

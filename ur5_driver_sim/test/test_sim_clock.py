@@ -2,7 +2,7 @@
 
 import pytest
 
-from ur5_driver_sim.sim_clock import LockstepGate, Pacer
+from ur5_driver_sim.sim_clock import Advance, LockstepGate, Pacer, TimeHold
 
 
 class FakeClock:
@@ -135,3 +135,76 @@ def test_the_gate_is_read_safely_while_heartbeats_arm_and_disarm():
         writer.join()
         sys.setswitchinterval(interval)
     assert errors == [] and reads > 0, errors[:3]
+
+
+def test_gate_counts_each_release_of_an_armed_topic():
+    gate = LockstepGate(timeout=2.0, clock=FakeClock())
+    assert not gate.is_armed('digit_tracker') and gate.releases('digit_tracker') == 0
+    gate.heartbeat('digit_tracker', '/digit/left/image_raw', 1.0, False)    # never armed
+    assert gate.releases('digit_tracker') == 0
+    gate.heartbeat('digit_tracker', '/digit/left/image_raw', 1.0, True)
+    gate.heartbeat('digit_tracker', '/digit/right/image_raw', 1.0, True)
+    assert gate.is_armed('digit_tracker') and not gate.is_armed('force_monitor')
+    gate.heartbeat('digit_tracker', '/digit/right/image_raw', 1.016, False)
+    assert gate.releases('digit_tracker') == 1 and gate.is_armed('digit_tracker')
+    gate.heartbeat('digit_tracker', '/digit/left/image_raw', 1.016, False)
+    assert gate.releases('digit_tracker') == 2 and not gate.is_armed('digit_tracker')
+
+
+def test_time_is_held_between_commands_only_while_enabled():
+    clock = FakeClock()
+    hold = TimeHold(timeout=30.0, clock=clock)
+    assert not hold.held
+    hold.started()                  # a move while nobody holds: runs, and nothing holds after
+    hold.ended()
+    assert not hold.held
+    hold.enable(True)               # idle: held at once
+    assert hold.held
+    hold.started()
+    assert not hold.held
+    hold.started()                  # a gripper command beside the move
+    hold.ended()
+    assert not hold.held            # the other one still runs
+    hold.ended()
+    assert hold.held
+    hold.enable(False)
+    assert not hold.held
+    hold.started()
+    hold.enable(True)               # enabled mid-command: held at its end, not before
+    assert not hold.held
+    hold.ended()
+    assert hold.held
+
+
+def test_an_advance_runs_until_every_condition_is_met():
+    hold = TimeHold(clock=FakeClock())
+    hold.enable(True)
+    advance = Advance(10.0, seconds=0.1, digit_frames=2, monitor='digit_tracker', releases=3)
+    assert hold.begin_advance(advance) and not hold.held
+    assert not hold.begin_advance(Advance(10.0, seconds=1.0))   # one at a time
+    assert hold.check_advance(10.104, releases=4) is None       # frames still due
+    advance.frames_left -= 2
+    assert hold.check_advance(10.096, releases=4) is None       # not yet 0.1 s
+    assert hold.check_advance(10.104, releases=3) is None       # the monitor not released
+    assert hold.check_advance(10.104, releases=4) is advance
+    assert advance.done.is_set() and advance.stamp == 10.104 and hold.held
+    assert hold.advance is None
+    # Exactly on the tick (floating point): met.
+    advance = Advance(0.1 + 0.2, seconds=0.1)
+    hold.begin_advance(advance)
+    assert hold.check_advance(0.4, releases=0) is advance
+
+
+def test_an_abandoned_advance_holds_again_and_a_forgotten_hold_expires():
+    clock = FakeClock()
+    hold = TimeHold(timeout=5.0, clock=clock)
+    hold.enable(True)
+    advance = Advance(0.0, seconds=1.0)
+    hold.begin_advance(advance)
+    assert hold.abandon_advance() is advance and hold.held and not advance.done.is_set()
+    assert hold.abandon_advance() is None
+    clock.now += 4.9
+    assert not hold.expired() and hold.held
+    clock.now += 0.2
+    assert hold.expired() and not hold.held and not hold.enabled
+    assert not hold.expired()

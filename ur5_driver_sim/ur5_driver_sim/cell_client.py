@@ -16,10 +16,10 @@ from rclpy.qos import QoSReliabilityPolicy
 
 from geometry_msgs.msg import Pose, PoseStamped, WrenchStamped
 from sensor_msgs.msg import Image
-from std_srvs.srv import Trigger
+from std_srvs.srv import SetBool, Trigger
 from vial_msgs.action import MoveLinear
 from vial_msgs.msg import SceneTruth
-from vial_msgs.srv import GetScene, Gripper, ResetScene
+from vial_msgs.srv import AdvanceTime, GetScene, Gripper, ResetScene
 
 from ur5_driver_sim.bridge_messages import matrix_of, pose_msg, seconds_of
 
@@ -43,6 +43,8 @@ class CellClient:
         self._gripper = self.node.create_client(Gripper, '/ur5/gripper')
         self._reset = self.node.create_client(ResetScene, '/sim/reset')
         self._scene = self.node.create_client(GetScene, '/sim/scene')
+        self._hold = self.node.create_client(SetBool, '/sim/hold')
+        self._advance = self.node.create_client(AdvanceTime, '/sim/advance')
         self._latest = {}
         self._cond = threading.Condition()
         latched = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
@@ -115,10 +117,22 @@ class CellClient:
 
     # Calls -----------------------------------------------------------------------------
 
-    def reset(self, seed, timeout=30.0):
-        """Reset the scene; return the ResetScene response."""
-        return self._wait(self._reset.call_async(ResetScene.Request(seed=seed)), timeout,
-                          '/sim/reset')
+    def reset(self, seed, timeout=30.0, hold=False):
+        """Reset the scene (``hold``: its time held from its start); return the response."""
+        return self._wait(self._reset.call_async(ResetScene.Request(seed=seed, hold=hold)),
+                          timeout, '/sim/reset')
+
+    def hold(self, on, timeout=30.0):
+        """Hold simulated time between commands (or let it run free); the SetBool response."""
+        return self._wait(self._hold.call_async(SetBool.Request(data=on)), timeout,
+                          '/sim/hold')
+
+    def advance(self, seconds=0.0, digit_frames=0, until_released_by='', timeout=30.0):
+        """Let held time run on (/sim/advance); return the AdvanceTime response."""
+        request = AdvanceTime.Request(seconds=float(seconds), digit_frames=int(digit_frames),
+                                      until_released_by=until_released_by,
+                                      timeout=float(timeout))
+        return self._wait(self._advance.call_async(request), timeout + 5.0, '/sim/advance')
 
     def scene(self, timeout=30.0):
         """The scene now (the GetScene response's SceneTruth)."""

@@ -5,10 +5,12 @@ Backend ``mujoco`` (the default) runs the simulated cell of ``cell.Cell``: it pu
 images when the scenario fits them (``/digit/left/image_raw``, ``/digit/right/image_raw``) and
 ``/sim/truth``, and serves
 ``/ur5/move_linear``, ``/ur5/stop``, ``/ur5/gripper``, ``/sim/reset``, ``/sim/scene`` (the
-scene now, after every reset answered before the call) and ``/camera/trigger`` (with
-``camera_trigger`` true, the camera renders only the frames asked for). The simulation runs
-in a thread of its own, one control period (8 ms, the UR's 125 Hz) per iteration, paced to
-``real_time_factor`` and held in lockstep with armed monitors (see ``sim_clock``).
+scene now, after every reset answered before the call), ``/camera/trigger`` (with
+``camera_trigger`` true, the camera renders only the frames asked for), ``/sim/hold`` and
+``/sim/advance`` (a client holds simulated time between its commands: ``sim_clock.TimeHold``).
+The simulation runs in a thread of its own, one control period (8 ms, the UR's 125 Hz) per
+iteration, paced to ``real_time_factor``, held in lockstep with armed monitors and, while a
+client holds it, between that client's commands (see ``sim_clock``).
 """
 
 import json
@@ -31,10 +33,10 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Header
-from std_srvs.srv import Trigger
+from std_srvs.srv import SetBool, Trigger
 from vial_msgs.action import MoveLinear
 from vial_msgs.msg import MonitorHeartbeat, SceneTruth
-from vial_msgs.srv import GetScene, Gripper, ResetScene
+from vial_msgs.srv import AdvanceTime, GetScene, Gripper, ResetScene
 from vial_common.node_main import fail, run_node
 from vial_common.polled import ThreadedSubscription
 
@@ -46,7 +48,7 @@ from ur5_driver_sim.cell import Cell
 from ur5_driver_sim.cell_model import DIGIT_SENSORS
 from ur5_driver_sim.contact_log import GuardedContactLog
 from ur5_driver_sim.scenario import load_scenario, ScenarioError
-from ur5_driver_sim.sim_clock import LockstepGate, Pacer
+from ur5_driver_sim.sim_clock import Advance, LockstepGate, Pacer, TimeHold
 from ur5_driver_sim.wrench_model import WrenchEstimate
 
 VIAL_STATES = {
@@ -61,6 +63,8 @@ VIAL_STATES = {
 
 # [s wall] A lockstep hold this long is logged (the monitor, its newest acknowledgement).
 LOCKSTEP_REPORT = 0.5
+# [s wall] Longest /sim/advance when its request names no timeout.
+ADVANCE_TIMEOUT = 60.0
 
 
 class Ur5Bridge(Node):
@@ -91,6 +95,11 @@ class Ur5Bridge(Node):
         self._watch_move = False
         self._fingers_still = threading.Event()
         self._watch_fingers = False
+        # Simulated time held between a client's commands (/sim/hold, /sim/advance); the
+        # simulation thread sleeps on _unheld while held.
+        self._hold = TimeHold(timeout=self.get_parameter('hold_timeout').value)
+        self._unheld = threading.Event()
+        self._held_published = None     # simulated time of the hold whose state went out
         self._running = True
         # Each guarded move's contact onset, stop and rest, when a file is named for them.
         self._contact_path = self.get_parameter('contact_log').value
@@ -169,6 +178,8 @@ class Ur5Bridge(Node):
                 'the arm and is dropped')
         declare('guard_wait', 3.0, 'a guarded move waits this long [s wall] for an armed '
                 'monitor before it is refused')
+        declare('hold_timeout', 30.0, 'time held by /sim/hold with no command for this long '
+                '[s wall] runs free again (its client is gone)')
         declare('max_tool_speed', 1.0, 'tool speed limit [m/s] (UR5 spec 1 m/s)')
         declare('max_tool_acceleration', 2.5, 'tool acceleration limit [m/s^2]')
         declare('stop_deceleration', 2.0, 'deceleration of /ur5/stop and cancel [m/s^2]')
@@ -192,6 +203,7 @@ class Ur5Bridge(Node):
         ('digit_rate', 0.0, True, None),
         ('lockstep_timeout', 0.0, False, None),
         ('guard_wait', 0.0, True, None),
+        ('hold_timeout', 0.0, False, None),
         ('max_tool_speed', 0.0, False, 1.0),
         ('max_tool_acceleration', 0.0, False, None),
         ('stop_deceleration', 0.0, False, None),
@@ -266,6 +278,9 @@ class Ur5Bridge(Node):
         self.create_service(Gripper, '/ur5/gripper', self._on_gripper, callback_group=waiting)
         self.create_service(ResetScene, '/sim/reset', self._on_reset, callback_group=waiting)
         self.create_service(GetScene, '/sim/scene', self._on_scene, callback_group=waiting)
+        self.create_service(SetBool, '/sim/hold', self._on_hold, callback_group=services)
+        self.create_service(AdvanceTime, '/sim/advance', self._on_advance,
+                            callback_group=waiting)
         self._move_server = ActionServer(
             self, MoveLinear, '/ur5/move_linear', execute_callback=self._execute_move,
             goal_callback=self._on_move_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
@@ -332,6 +347,9 @@ class Ur5Bridge(Node):
                     self._camera_trigger = p.value
             elif p.name == 'digit_rate':
                 self._digit_rate = float(p.value)
+            elif p.name == 'hold_timeout':
+                with self._lock:
+                    self._hold.timeout = float(p.value)
         return SetParametersResult(successful=True)
 
     # The simulation loop ---------------------------------------------------------------
@@ -350,7 +368,14 @@ class Ur5Bridge(Node):
         try:
             while self._running and rclpy.ok(context=self.context):
                 self._wait_for_monitors()
+                if self._wait_while_held():
+                    continue        # a monitor may have armed meanwhile: look again first
                 with self._lock:
+                    # An advance met here ends before the step: one that waits for a monitor
+                    # to disarm holds on the tick of the sample that monitor decided on.
+                    self._check_advance()
+                    if self._hold.held:
+                        continue
                     self._arm.before_step()
                     self.cell.control_step()
                     self._publish_state()
@@ -369,13 +394,66 @@ class Ur5Bridge(Node):
             fail(self, f'simulation thread died: {e!r}')
 
     def _wake_waiters(self):
-        """Wake a move or gripper call whose motion ended in this tick (the lock held)."""
+        """Wake a move or gripper call whose motion ended in this tick (the lock held); a
+        held client's time holds here."""
         if self._watch_move and not self._arm.busy:
             self._watch_move = False
+            self._hold.ended()
             self._move_over.set()
         if self._watch_fingers and not self.cell.gripper_state()['moving']:
             self._watch_fingers = False
+            self._hold.ended()
             self._fingers_still.set()
+
+    def _check_advance(self):
+        """End the running /sim/advance if it is met now (the lock held)."""
+        advance = self._hold.advance
+        if advance is not None:
+            self._hold.check_advance(self.now(), self._gate.releases(advance.monitor))
+
+    def _wait_while_held(self):
+        """Sleep while a client holds simulated time: publish the state of the hold's tick
+        once (its truth and clock, whatever their rates), render a frame asked for by
+        /camera/trigger at the held time, and drop a hold whose client has gone silent.
+        Return whether it held."""
+        held = False
+        while self._running:
+            with self._lock:
+                if not self._hold.held:
+                    break
+                held = True
+                self._unheld.clear()
+                now = self.now()
+                if self._held_published != now:
+                    self._held_published = now
+                    self._publish_held_state(now)
+                if self._camera_requested and self._camera_trigger and self._camera_rate > 0:
+                    self._publish_camera(stamp_of(now))
+                    self._camera_requested = False      # rendered, or nobody to see it
+                if self._hold.expired():
+                    self.get_logger().warning(
+                        f'/sim/hold: held {self._hold.timeout:g} s of wall time with no '
+                        'command; running free again (is its client gone?)')
+                    break
+            self._unheld.wait(0.01)
+        if held:
+            self._pacer.reanchor()      # a paced run does not sprint to make up the hold
+        return held
+
+    def _publish_held_state(self, now):
+        """The clock, arm state and truth of the held tick (the lock held), whatever their
+        rates: a client reads them next, and after a held reset no tick of the new scene has
+        published them yet. Nothing here draws noise (the force estimate's waits a tick)."""
+        stamp = stamp_of(now)
+        if self.get_parameter('publish_clock').value:
+            self._pub_clock.publish(Clock(clock=stamp))
+        self._publish_arm_state(stamp)
+        self._pub_truth.publish(self._periodic_truth(stamp))
+
+    def _command_started(self):
+        """A move or gripper command starts (the lock held): time runs while it does."""
+        self._hold.started()
+        self._unheld.set()
 
     def _stop_arm(self, code, message):
         """Stop the running move (the lock held); the contact log notes when it landed."""
@@ -453,22 +531,7 @@ class Ur5Bridge(Node):
         if self.get_parameter('publish_clock').value and self._clock_due(t):
             self._pub_clock.publish(Clock(clock=stamp))
 
-        q = self.cell.joint_positions()
-        qd = self.cell.joint_velocities()
-        gripper = self.cell.gripper_state()
-        joints = JointState()
-        joints.header.stamp = stamp
-        joints.name = list(self.cell.joint_names) + ['finger_width']
-        joints.position = [float(v) for v in q] + [float(gripper['width'])]
-        joints.velocity = [float(v) for v in qd] + [0.0]
-        self._pub_joints.publish(joints)
-
-        tcp = PoseStamped()
-        tcp.header.stamp = stamp
-        tcp.header.frame_id = 'base_link'
-        tcp.pose = pose_msg(self.cell.tcp_pose())
-        self._pub_tcp.publish(tcp)
-
+        q = self._publish_arm_state(stamp)
         force, torque = self.cell.external_wrench()
         self._true_force = force
         f_est, t_est = self._wrench_estimate.estimate(force, torque, q)
@@ -495,9 +558,30 @@ class Ur5Bridge(Node):
             if self._next_digit <= t + 1e-9:
                 self._next_digit = t + period   # start, reset or a rate change: no burst
             self._publish_digits(stamp, t)
+            if self._hold.advance is not None:
+                self._hold.advance.frames_left -= 1
         if t + 1e-9 >= self._next_truth:
             self._next_truth = t + 1.0 / self.get_parameter('truth_rate').value
             self._pub_truth.publish(self._periodic_truth(stamp))
+
+    def _publish_arm_state(self, stamp):
+        """/joint_states and /ur5/tcp_pose of now (the lock held); return the joint angles."""
+        q = self.cell.joint_positions()
+        qd = self.cell.joint_velocities()
+        gripper = self.cell.gripper_state()
+        joints = JointState()
+        joints.header.stamp = stamp
+        joints.name = list(self.cell.joint_names) + ['finger_width']
+        joints.position = [float(v) for v in q] + [float(gripper['width'])]
+        joints.velocity = [float(v) for v in qd] + [0.0]
+        self._pub_joints.publish(joints)
+
+        tcp = PoseStamped()
+        tcp.header.stamp = stamp
+        tcp.header.frame_id = 'base_link'
+        tcp.pose = pose_msg(self.cell.tcp_pose())
+        self._pub_tcp.publish(tcp)
+        return q
 
     def _publish_camera(self, stamp):
         # Rendered only for a subscriber (a render is ~38 ms of CPU: a cell run without the
@@ -601,6 +685,8 @@ class Ur5Bridge(Node):
                     self._arm.start(target, goal.speed, goal.acceleration,
                                     force_mode_force=float(goal.force_mode_force))
                     self._move_over.clear()
+                    if not self._watch_move:
+                        self._command_started()
                     self._watch_move = True
                     if goal.guarded and self._contact_log is not None:
                         self._contact_log.begin(self.now(), time.time())
@@ -661,15 +747,102 @@ class Ur5Bridge(Node):
         with self._lock:
             due = self._next_camera
             streaming = not self._camera_trigger
+            held = self._hold.held
+            if held:
+                due = self.now()
             self._camera_requested = True
+            self._unheld.set()          # held: the simulation thread renders it at once
         response.success = self._camera_rate > 0
         if not response.success:
             response.message = 'the camera is off (camera_rate 0): no frame will come'
         elif streaming:
             response.message = 'streaming (camera_trigger false): every due frame is rendered'
+        elif held:
+            response.message = f'time is held: a frame at t={due:.3f} s will be rendered'
         else:
             response.message = f'the frame due at t={due:.3f} s will be rendered'
         return response
+
+    # /sim/hold and /sim/advance ----------------------------------------------------------
+
+    def _on_hold(self, request, response):
+        with self._lock:
+            self._hold.enable(request.data)
+            held, t = self._hold.held, self.now()
+            self._unheld.set()
+        response.success = True
+        if not request.data:
+            response.message = f'time runs free (t={t:.3f} s)'
+        elif held:
+            response.message = f'time held at t={t:.3f} s between commands'
+        else:
+            response.message = (f'time held between commands from the end of the running one '
+                                f'(t={t:.3f} s)')
+        self.get_logger().info(f'/sim/hold: {response.message}')
+        return response
+
+    def _on_advance(self, request, response):
+        reason = self._advance_refusal(request)
+        if reason is None and request.until_released_by:
+            # The monitor's arming heartbeat and this call travel on different channels
+            # (as for a guarded move): give it guard_wait to arrive. Time is held meanwhile,
+            # so no sample it is to decide on is published before it watches.
+            deadline = time.monotonic() + self.get_parameter('guard_wait').value
+            while not self._gate.is_armed(request.until_released_by) and \
+                    time.monotonic() < deadline:
+                time.sleep(0.002)
+            if not self._gate.is_armed(request.until_released_by):
+                reason = (f"monitor '{request.until_released_by}' did not arm within "
+                          f"{self.get_parameter('guard_wait').value:g} s")
+        if reason is None:
+            with self._lock:
+                start = self.now()
+                advance = Advance(start, seconds=request.seconds,
+                                  digit_frames=request.digit_frames,
+                                  monitor=request.until_released_by,
+                                  releases=self._gate.releases(request.until_released_by))
+                if not self._hold.begin_advance(advance):
+                    reason = 'another /sim/advance is running'
+                self._unheld.set()
+        if reason is not None:
+            response.success = False
+            response.message = f'advance refused: {reason}'
+            with self._lock:
+                response.stamp = stamp_of(self.now())
+            self.get_logger().warning(response.message)
+            return response
+        timeout = request.timeout if request.timeout > 0 else ADVANCE_TIMEOUT
+        if not advance.done.wait(timeout):
+            with self._lock:
+                if self._hold.advance is advance:
+                    self._hold.abandon_advance()
+            if not advance.done.is_set():
+                response.success = False
+                with self._lock:
+                    t = self.now()
+                response.stamp = stamp_of(t)
+                response.message = (f'advance from t={start:.3f} s not met within {timeout:g} s '
+                                    f'of wall time (now t={t:.3f} s): given up')
+                self.get_logger().warning(response.message)
+                return response
+        response.success = True
+        response.stamp = stamp_of(advance.stamp)
+        response.message = (f'advanced {advance.stamp - start:.3f} s, from t={start:.3f} s to '
+                            f't={advance.stamp:.3f} s' + (', held there' if self._hold.enabled
+                                                          else ''))
+        return response
+
+    def _advance_refusal(self, request):
+        values = (request.seconds, request.timeout)
+        if not all(math.isfinite(v) and v >= 0.0 for v in values):
+            return (f'seconds and timeout must be finite and >= 0, got {request.seconds!r} and '
+                    f'{request.timeout!r}')
+        if request.seconds == 0.0 and request.digit_frames == 0 and \
+                not request.until_released_by:
+            return 'no condition: set seconds, digit_frames or until_released_by'
+        if request.digit_frames > 0 and not (self._pub_digits and self._digit_rate > 0):
+            return f'digit_frames {request.digit_frames}: this cell publishes no DIGIT frames'
+        return None
 
     # /ur5/gripper ----------------------------------------------------------------------
 
@@ -683,11 +856,16 @@ class Ur5Bridge(Node):
             self.cell.command_gripper(width, speed, force)
             deadline = self.cell.time + GRIPPER_STROKE[1] / speed + 1.0
             self._fingers_still.clear()
+            if not self._watch_fingers:
+                self._command_started()
             self._watch_fingers = True
         while True:
             with self._lock:
                 state = self.cell.gripper_state()
                 now = self.cell.time
+                if now > deadline and self._watch_fingers:
+                    self._watch_fingers = False     # not at rest in time: held here too
+                    self._hold.ended()
             if not state['moving'] or now > deadline:
                 break
             self._fingers_still.wait(0.005)
@@ -699,13 +877,26 @@ class Ur5Bridge(Node):
     # /sim/reset ------------------------------------------------------------------------
 
     def _on_reset(self, request, response):
-        if self._move_slot.busy or self._gripper_slot.busy:
+        with self._lock:
+            advancing = self._hold.advance is not None
+        if self._move_slot.busy or self._gripper_slot.busy or advancing:
             response.success = False
-            response.message = 'reset refused: a move or gripper command is running'
+            response.message = 'reset refused: a move, gripper command or /sim/advance is running'
             self.get_logger().warn(response.message)
             return response
-        truth = self._reset_locked(int(request.seed))
-        with self._lock:
+        with self._lock:        # one section: no tick between the reset and the hold
+            truth = self._reset_locked(int(request.seed))
+            # The new scene starts one tick on: no sample of it shares a stamp with the old
+            # scene's last (a held reset publishes the new state before any tick).
+            self._time_base += self.cell.control_dt
+            if request.hold or self._hold.enabled:
+                # Held from the new scene's first tick when asked; else it runs free until a
+                # client holds it again.
+                self._hold.enable(request.hold)
+                self._unheld.set()
+                self.get_logger().info('/sim/hold: ' + ('time held from the new scene\'s start'
+                                                        if request.hold else
+                                                        'released by the reset'))
             stamp = stamp_of(self.now())
             self._next_camera = self.now()
             self._next_digit = self.now()
