@@ -703,3 +703,54 @@ def test_a_sample_waits_for_a_sensor_that_was_silent_a_moment(nodes, harness, tm
                           what='SENSOR_SILENT')
     reply = harness.call('capture_calibration_sample')
     assert not reply.success and 'left shows no contact' in reply.message, reply.message
+
+
+def _capture_beats(harness, start, topic):
+    """(stamp, armed) of each heartbeat of ``topic`` from index ``start``."""
+    return [(_seconds(b.header.stamp), b.armed) for _, b in harness.beats.snapshot()[start:]
+            if b.topic == topic]
+
+
+def test_a_capture_is_acknowledged_in_lockstep_and_released_on_its_last_frame(
+        nodes, harness, tmp_path):
+    # A held client (/sim/advance until_released_by) has time held on the frame that
+    # completes a capture: each frame the capture reads is acknowledged, armed, and the
+    # completing one answered by armed=false instead, for every topic it read.
+    harness.start(nodes, tmp_path)
+    frames = PARAMETERS['reference_frames'][0]
+    for service, count in (('capture_reference', frames),
+                           ('set_neutral', PARAMETERS['contact_frames'][0])):
+        if service == 'set_neutral':
+            harness.settle(left=0.0, right=0.0)
+        start = len(harness.beats.snapshot())
+        asked = harness.cell.t
+        reply = harness.call(service)
+        assert reply.success, reply.message
+        deadline = time.monotonic() + 10.0
+        while harness.cell.gate.is_armed('digit_tracker') and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert not harness.cell.gate.is_armed('digit_tracker'), harness.cell.gate.armed
+        completed_on = []
+        for topic in TOPICS.values():
+            beats = _capture_beats(harness, start, topic)
+            assert [armed for _, armed in beats] == [True] * (len(beats) - 1) + [False], beats
+            # The start's heartbeat names a frame from before the request; then one per frame
+            # up to the release, which names the frame that completed the capture: not
+            # acknowledged on the topic it came on (the other topic's frame of that tick may
+            # have been, when it came first).
+            assert beats[0][0] <= asked + 1e-6
+            acks = [t for t, _ in beats[1:-1]]
+            released = beats[-1][0]
+            assert acks == sorted(acks) and len(set(acks)) == len(acks)
+            assert all(t > asked - 1e-6 for t in acks) and released >= max(acks)
+            if released not in acks:
+                completed_on.append(topic)
+            stamps = acks + [released]
+            if service == 'capture_reference':
+                # Only frames stamped after the request go into R: the release comes on the
+                # count-th of them.
+                assert len([t for t in stamps if t > asked + 1e-6]) >= count
+                after = [t for t in stamps if t > asked + 1e-6]
+                assert released == pytest.approx(after[count - 1], abs=1e-6)
+        assert completed_on, 'every topic acknowledged the frame its capture completed on'
+    assert harness.cell.lockstep_timeouts == 0

@@ -19,8 +19,9 @@ also without a calibration for that sensor (``calibrated`` false). ``area`` and
 
 Services (``~`` = ``/digit_tracker``)
     ``~/capture_reference`` (std_srvs/Trigger): the next ``reference_frames`` frames of every
-    sensor become its reference set R (gripper open, nothing touching the gel); answers
-    once they are in. Clears the neutral positions.
+    sensor, stamped after the node clock of the request, become its reference set R
+    (gripper open, nothing touching the gel); answers once they are in. Clears the neutral
+    positions.
     ``~/set_neutral`` (std_srvs/Trigger): the neutral position of each sensor in contact is
     the mean position of its next ``contact_frames`` frames in contact; refused when no
     sensor shows contact. Sensors not in contact get no neutral and are not watched.
@@ -62,6 +63,12 @@ Lockstep (README, "Lockstep")
     bridge then holds simulated time and, after its ``lockstep_timeout``, stops the arm
     itself and drops this monitor, the only stop left when ours failed. For the same reason
     the node sends no disarm when it shuts down while armed.
+    A capture (``~/capture_reference``, ``~/set_neutral``, ``~/capture_calibration_sample``)
+    is acknowledged the same way, frame by frame for the sensors it reads, from its start:
+    no frame it needs is lost to a slow tracker, and the frame that completes it is not
+    acknowledged but answered by armed=false for its topics. A client that holds simulated
+    time (``/sim/advance`` with ``until_released_by`` = this node) then has it held on the
+    tick of that frame, whatever the host's speed.
 
 Silence
     A sensor that has published at least one frame is silent when no frame arrived for
@@ -231,10 +238,12 @@ class _Sensor:
 class _Job:
     """Frames a service waits for: reference frames, a neutral position or a sample."""
 
-    def __init__(self, kind, sensors, count):
+    def __init__(self, kind, sensors, count, since_ns):
         self.kind = kind              # 'reference', 'neutral' or 'sample'
         self.count = count
         self.items = {name: [] for name in sensors}
+        self.since_ns = since_ns      # a reference takes only frames stamped after this
+        self.acknowledging = set()    # sensor names whose frames it acknowledges (lockstep)
         self.done = threading.Event()
         self.cancelled = False
 
@@ -436,7 +445,8 @@ class DigitTracker(Node):
                         if why is not None:
                             stop_reason, stop_value, stop_limit = why
                             stop_code = ContactEvent.REASON_TACTILE_DEVIATION
-                self._feed_job(sensor, frame, result)
+                self._feed_job(sensor, frame, result, msg.header.stamp)
+            job_heartbeats = self._job_heartbeats(sensor, msg.header.stamp)
             epoch = self._arm_epoch
             acknowledge = self._armed
             # The other sensors' silence is checked on this frame too: in lockstep simulated
@@ -454,6 +464,9 @@ class DigitTracker(Node):
                 self._armed = False
                 self._stopping = True
         self._pub_contact.publish(contact)
+        # After the contact: a client held on this frame reads it next.
+        for topic, armed in job_heartbeats:
+            self._heartbeat(topic, msg.header.stamp, armed)
         if stop_reason is not None:
             self._stop_and_disarm(stop_reason, sensor, msg.header.stamp, stop_code,
                                   stop_value, stop_limit)
@@ -548,12 +561,14 @@ class DigitTracker(Node):
                     '(the vial slid along its axis in the grasp)', result.slip, slip_limit)
         return None
 
-    def _feed_job(self, sensor, frame, result):
+    def _feed_job(self, sensor, frame, result, stamp):
         job = self._job
         if job is None or job.done.is_set() or sensor.name not in job.items:
             return
         items = job.items[sensor.name]
         if job.kind == 'reference':
+            if stamp.sec * 1_000_000_000 + stamp.nanosec <= job.since_ns:
+                return      # queued before the request (a tracker behind its stream)
             if len(items) < job.count:
                 items.append(frame)
             if all(len(v) >= job.count for v in job.items.values()):
@@ -754,18 +769,46 @@ class DigitTracker(Node):
     # Services --------------------------------------------------------------------------
 
     def _start_job(self, kind, sensors, count):
-        """Start a job under the lock, or return the reason it cannot start."""
+        """Start a job under the lock, or return the reason it cannot start.
+
+        Its sensors are acknowledged in lockstep from now (the module docstring): one armed
+        heartbeat each, stamped with its newest processed frame, before the service waits.
+        """
         if self._job is not None:
             return None, f'busy: a {self._job.kind} capture is running'
-        job = _Job(kind, sensors, count)
+        job = _Job(kind, sensors, count, self.get_clock().now().nanoseconds)
         self._job = job
+        now = self.get_clock().now().to_msg()
+        for name in sensors:
+            sensor = self._sensors[name]
+            job.acknowledging.add(name)
+            self._heartbeat(sensor.topic,
+                            sensor.last_stamp if sensor.last_stamp is not None else now, True)
         return job, None
+
+    def _job_heartbeats(self, sensor, stamp):
+        """The heartbeats this frame owes the running job (under the lock): an armed one for
+        a frame it still needs, armed=false for every topic it read once it is complete."""
+        job = self._job
+        if job is None or sensor.name not in job.acknowledging:
+            return []
+        if not job.done.is_set():
+            return [(sensor.topic, True)]
+        released = [(self._sensors[n].topic, False) for n in sorted(job.acknowledging)]
+        job.acknowledging.clear()
+        return released
 
     def _finish_job(self, job):
         """Wait for a job's frames; return True when they came (job detached either way)."""
         job.done.wait(self._p['service_timeout'])
         with self._lock:
             self._job = None
+            # Not completed by a frame (timed out): its topics are released here.
+            for name in sorted(job.acknowledging):
+                sensor = self._sensors[name]
+                self._heartbeat(sensor.topic, sensor.last_stamp or
+                                self.get_clock().now().to_msg(), False)
+            job.acknowledging.clear()
             return job.done.is_set() and not job.cancelled
 
     def _on_capture_reference(self, request, response):
