@@ -458,6 +458,10 @@ class ForceMonitor(Node):
         limit = CAUGHT_UP_FRACTION * self._logic.silence_timeout
         while True:
             with self._lock:
+                # What has arrived first, in order (the subscription's thread takes the same
+                # lock): in a held simulation every sample up to the clock is in by now, and
+                # the zero is then taken on the same samples on any host.
+                self._take_pending()
                 if self._last_wall is None:
                     raise RefusedError(
                         f'cannot {what}: no wrench sample received on {self._sub.topic_name}')

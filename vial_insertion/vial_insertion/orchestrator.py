@@ -57,6 +57,8 @@ from vial_insertion import aim_offset, modalities, ros_port, workflow
 # Node parameters beyond the trial configuration: name -> (default, description).
 NODE_PARAMETERS = {
     'use_truth': (True, 'judge trials from /sim/truth (simulation); false on a real robot'),
+    'hold_simulation': (True, 'hold simulated time between the trial\'s steps (/sim/hold, '
+                              'where served): outcomes then do not depend on the host'),
     'service_timeout': (30.0, 'longest wait for a service answer [s wall]'),
     'move_timeout': (300.0, 'longest wait for one linear move [s wall]'),
     'event_timeout': (2.0, 'after a stopped guarded move, longest wait for the stop event '
@@ -142,7 +144,7 @@ class Orchestrator(Node):
         self.port = ros_port.RosCellPort(
             self, use_truth=bool(p['use_truth']), service_timeout=float(p['service_timeout']),
             move_timeout=float(p['move_timeout']), event_timeout=float(p['event_timeout']),
-            state_timeout=float(p['state_timeout']))
+            state_timeout=float(p['state_timeout']), hold=bool(p['hold_simulation']))
         self._aim, self._aim_error = None, None
         self._aim_args = dict(
             path=p['aim_offset_file'] or None, window=p['aim_offset_window'],
@@ -383,7 +385,20 @@ class Orchestrator(Node):
             if feedback is not None:
                 feedback(phase, attempt, message)
 
-        self.port.begin(on_feedback, cancelled)
+        try:
+            self.port.begin(on_feedback, cancelled)
+        except workflow.PortError as e:
+            return self._refused(modality, f'cannot hold simulated time: {e}')
+        try:
+            return self._run_begun(modality, max_attempts, config, offset, log)
+        finally:
+            try:
+                self.port.end()
+            except workflow.PortError as e:
+                log.error(f'after the trial: {e}')
+
+    def _run_begun(self, modality, max_attempts, config, offset, log):
+        """The trial once the port has begun it."""
         seed = 0
         if self.port.use_truth:
             try:

@@ -13,6 +13,16 @@
   the scene ``scene()`` pinned at the trial's start through ``/sim/scene``;
 - time: the node clock (``/clock`` with ``use_sim_time``).
 
+Held time (simulation, ``hold``): from ``begin`` to ``end`` the port holds the simulated cell
+(``/sim/hold``), so that simulated time passes only inside a move, a gripper command or a
+``/sim/advance``. Whatever needs time to pass is then asked for in simulated terms: ``wait``
+advances its seconds; the DIGIT captures advance until the tracker, acknowledging their frames
+in lockstep, releases time on the frame that completes them; ``tactile_position`` advances one
+DIGIT frame at a time until it has its frames. What the trial does between those steps, and
+the middleware's latency, take no simulated time, so a trial lands at the same simulated
+times, draws the same noise and meets the same outcome on any host and at any real-time
+factor (issue 15). Where ``/sim/hold`` is not served (a real cell) time is the world's.
+
 Every call blocks the calling thread (the trial's, an action or service callback) on futures
 that the node's other executor threads complete, so the node must spin in a
 multi-threaded executor with its callbacks in reentrant groups. Wall-clock limits turn a graph
@@ -42,7 +52,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
 from vial_msgs.action import MoveLinear
 from vial_msgs.msg import ContactEvent, SceneTruth, TactileContact
-from vial_msgs.srv import DetectRack, GetScene, Gripper, PlanSearch
+from vial_msgs.srv import AdvanceTime, DetectRack, GetScene, Gripper, PlanSearch
 
 from vial_common import transforms
 from vial_insertion import workflow
@@ -63,6 +73,7 @@ TACTILE_SERVICES = ('/digit_tracker/capture_reference', '/digit_tracker/set_neut
                     '/digit_tracker/arm')
 PLANNER_SERVICES = ('/search_planner/plan',)
 MOVE_ACTION = '/ur5/move_linear'
+TRACKER = 'digit_tracker'   # the lockstep monitor that releases held time after a capture
 POLL_PERIOD = 0.002         # [s wall] between looks at a polled subscription while waiting
 CONTACT_HISTORY = 64        # /tactile/contact messages kept (both sensors, about 0.5 s at 60 Hz)
 
@@ -81,11 +92,13 @@ def _unusable(contact):
 def in_hand_position(contacts, frames):
     """Return the mean calibrated ``position`` of the first ``frames`` usable contacts, or None.
 
-    ``contacts``: TactileContact messages, oldest first. Usable: status OK, in contact,
-    calibrated, a finite position. None while fewer than ``frames`` are usable and fewer than
-    ``4 * frames`` messages came; PortError, with each sensor's reason, when that many came and
-    none was usable.
+    ``contacts``: TactileContact messages, taken in order of stamp, then sensor (not of
+    arrival: two sensors' frames of one tick come in either order). Usable: status OK, in
+    contact, calibrated, a finite position. None while fewer than ``frames`` are usable and
+    fewer than ``4 * frames`` messages came; PortError, with each sensor's reason, when that
+    many came and none was usable.
     """
+    contacts = sorted(contacts, key=lambda m: (seconds_of(m.header.stamp), m.sensor))
     usable = [m for m in contacts if m.status == TactileContact.STATUS_OK
               and m.in_contact and m.calibrated and math.isfinite(m.position)]
     if len(usable) >= frames:
@@ -166,7 +179,7 @@ class RosCellPort:
     """``workflow.CellPort`` over the ROS graph, for one node (see the module docstring)."""
 
     def __init__(self, node, use_truth=True, service_timeout=30.0, move_timeout=300.0,
-                 event_timeout=2.0, state_timeout=10.0):
+                 event_timeout=2.0, state_timeout=10.0, hold=True):
         """Create the clients and subscriptions on ``node``.
 
         Args:
@@ -177,6 +190,8 @@ class RosCellPort:
             event_timeout: after a stopped guarded move, longest wait for a monitor's event
                 [s wall].
             state_timeout: longest wait for a fresh TCP pose, finger opening or truth [s wall].
+            hold: hold simulated time from ``begin`` to ``end`` where ``/sim/hold`` is served
+                (simulation; the module docstring).
 
         """
         self._node = node
@@ -192,6 +207,8 @@ class RosCellPort:
         self._feedback = None
         self._cancelled = None
         self._scene = None           # (seed, stamp) of this trial's scene, from /sim/scene
+        self._hold = bool(hold) and use_truth
+        self._holding = False        # this trial holds simulated time
         group = ReentrantCallbackGroup()
         self._move = SafeActionClient(node, MoveLinear, MOVE_ACTION, callback_group=group)
         self._clients = {}
@@ -200,7 +217,8 @@ class RosCellPort:
                           ('/force_monitor/arm', SetBool),
                           ('/digit_tracker/capture_reference', Trigger),
                           ('/digit_tracker/set_neutral', Trigger),
-                          ('/digit_tracker/arm', SetBool), ('/sim/scene', GetScene)):
+                          ('/digit_tracker/arm', SetBool), ('/sim/scene', GetScene),
+                          ('/sim/hold', SetBool), ('/sim/advance', AdvanceTime)):
             if name.startswith('/sim/') and not use_truth:
                 continue            # the simulated cell's, absent on a real one
             self._clients[name] = node.create_client(srv, name, callback_group=group)
@@ -242,13 +260,80 @@ class RosCellPort:
         return missing
 
     def begin(self, feedback, cancelled):
-        """Start a trial: ``feedback(phase, attempt, message)``, ``cancelled() -> bool``."""
+        """Start a trial: ``feedback(phase, attempt, message)``, ``cancelled() -> bool``; hold
+        simulated time (``hold``, where served; PortError when the bridge refuses)."""
         self._feedback = feedback
         self._cancelled = cancelled
         self._last_stopped = False
         self._scene = None
         for events in self._events.values():
             events.items, events.armed_at, events.armed = [], None, False
+        self._holding = False
+        if '/sim/hold' not in self._clients:
+            return                  # a real cell: time is the world's
+        if not self._clients['/sim/hold'].service_is_ready():
+            if self._hold:
+                self._node.get_logger().warning(
+                    '/sim/hold is not served: simulated time runs free during this trial, '
+                    'and its outcome may depend on the host')
+            return
+        # Not holding, time runs free even where a held reset left it held.
+        self._set_hold(self._hold)
+
+    def end(self):
+        """End a trial: let simulated time run free again (where it was held)."""
+        if self._holding:
+            self._set_hold(False)
+
+    @property
+    def holding(self):
+        """Whether this trial holds simulated time between its steps."""
+        return self._holding
+
+    def _set_hold(self, on):
+        response = self._call('/sim/hold', SetBool.Request(data=on))
+        if not response.success:
+            raise workflow.PortError(f'/sim/hold refused: {response.message}')
+        self._holding = on
+
+    def _advance(self, seconds=0.0, digit_frames=0, until_released_by=''):
+        """Let held time run on (``/sim/advance``) and return the AdvanceTime answer; a
+        refusal or a timeout is a PortError."""
+        response = self._call('/sim/advance', AdvanceTime.Request(
+            seconds=float(seconds), digit_frames=int(digit_frames),
+            until_released_by=until_released_by, timeout=float(self._service_timeout)))
+        if not response.success:
+            raise workflow.PortError(f'/sim/advance: {response.message}')
+        return response
+
+    def _call_advancing(self, name, request):
+        """Call a DIGIT tracker service that needs frames while time is held: held time runs
+        on until the tracker releases it on the frame that completes the capture."""
+        client = self._clients[name]
+        if not client.service_is_ready() and not client.wait_for_service(timeout_sec=2.0):
+            raise workflow.PortError(f'{name} is not available (is its node running?)')
+        done = threading.Event()
+        future = client.call_async(request)
+        future.add_done_callback(lambda _: done.set())
+        try:
+            # A capture the tracker refuses never arms it: the advance then refuses too,
+            # after the bridge's guard_wait, having let no time pass.
+            advanced = self._call('/sim/advance', AdvanceTime.Request(
+                until_released_by=TRACKER, timeout=float(self._service_timeout)))
+        except workflow.PortError:
+            client.remove_pending_request(future)
+            raise
+        if not done.wait(self._service_timeout):
+            client.remove_pending_request(future)
+            raise workflow.PortTimeout(f'{name} did not answer within '
+                                       f'{self._service_timeout:g} s')
+        response = future.result()
+        if response is None:
+            raise workflow.PortError(f'{name} failed: {future.exception()!r}')
+        if response.success and not advanced.success:
+            self._node.get_logger().warning(
+                f'{name} succeeded but held time did not run for it: {advanced.message}')
+        return response
 
     def scene(self):
         """Pin this trial's scene (simulation): its truth now, from ``/sim/scene``.
@@ -325,6 +410,9 @@ class RosCellPort:
 
     def wait(self, seconds):
         """Let ``seconds`` of the node clock pass (the arm is at rest)."""
+        if self._holding:
+            self._advance(seconds=seconds)
+            return
         end = self.now() + seconds
         # The clock may run slower than the wall (a loaded host): allow ten times as long.
         deadline = time.monotonic() + 10.0 * seconds + self._state_timeout
@@ -479,12 +567,21 @@ class RosCellPort:
 
     def tactile_reference(self):
         """Capture the DIGIT reference images."""
-        response = self._call('/digit_tracker/capture_reference', Trigger.Request())
+        name = '/digit_tracker/capture_reference'
+        response = (self._call_advancing(name, Trigger.Request()) if self._holding
+                    else self._call(name, Trigger.Request()))
         return workflow.ServiceOutcome(success=response.success, message=response.message)
 
     def tactile_neutral(self):
         """Take the neutral contact position."""
-        response = self._call('/digit_tracker/set_neutral', Trigger.Request())
+        name = '/digit_tracker/set_neutral'
+        if self._holding:
+            # The tracker judges contact on a frame stamped at or after the request: one
+            # frame on, held on its tick, is that frame for every sensor.
+            self._advance(digit_frames=1)
+            response = self._call_advancing(name, Trigger.Request())
+        else:
+            response = self._call(name, Trigger.Request())
         return workflow.ServiceOutcome(success=response.success, message=response.message)
 
     def tactile_position(self, frames=3):
@@ -498,6 +595,8 @@ class RosCellPort:
         """
         since = self.now() - 1e-9
         deadline = time.monotonic() + self._service_timeout
+        if self._holding:
+            return self._held_position(since, frames, deadline)
         with self._cond:
             while True:
                 self._contacts.extend(self._contact_sub.take())
@@ -511,6 +610,41 @@ class RosCellPort:
                         f'no /tactile/contact frame in contact newer than t = {since:.3f} s '
                         f'within {self._service_timeout:g} s')
                 self._cond.wait(min(left, 0.002))   # a polled frame wakes nothing
+
+    def _held_position(self, since, frames, deadline):
+        """``tactile_position`` in held time: one DIGIT frame on at a time, each read once
+        every sensor's contact of it has come, until the frames are in (or it is plain that
+        they will not be: ``in_hand_position``)."""
+        with self._cond:
+            self._contacts.extend(self._contact_sub.take())
+            sensors = {m.sensor for m in self._contacts}
+        if not sensors:
+            raise workflow.PortError('no /tactile/contact received yet: is digit_tracker '
+                                     'running with a reference set?')
+        for _ in range(4 * frames):
+            tick = seconds_of(self._advance(digit_frames=1).stamp)
+            with self._cond:
+                while True:
+                    self._contacts.extend(self._contact_sub.take())
+                    fresh = [m for m in self._contacts if seconds_of(m.header.stamp) >= since]
+                    seen = {m.sensor for m in fresh if seconds_of(m.header.stamp) >= tick - 1e-9}
+                    if seen >= sensors:
+                        break
+                    left = deadline - time.monotonic()
+                    if left <= 0.0:
+                        raise workflow.PortTimeout(
+                            f'no /tactile/contact of the frame at t = {tick:.3f} s from '
+                            f"{', '.join(sorted(sensors - seen))} within "
+                            f'{self._service_timeout:g} s')
+                    self._cond.wait(min(left, POLL_PERIOD))
+                position = in_hand_position(fresh, frames)
+            if position is not None:
+                return position
+        newest = {m.sensor: m for m in fresh}
+        raise workflow.PortError(
+            f'no {frames} calibrated in-hand positions on /tactile/contact in {4 * frames} '
+            'frames: ' + '; '.join(f'{name}: {_unusable(m)}'
+                                   for name, m in sorted(newest.items())))
 
     def _event(self, monitor):
         events = self._events[monitor]

@@ -73,9 +73,11 @@ class TrialClient:
         return future.result()
 
     def reset(self, seed):
-        """Reset the scene; RuntimeError when refused."""
-        response = self._wait(self._reset.call_async(ResetScene.Request(seed=seed)), 60.0,
-                              '/sim/reset')
+        """Reset the scene, its time held until the trial (a trial then starts at the same
+        simulated time and noise on any host: ur5_bridge, /sim/hold); RuntimeError when
+        refused."""
+        response = self._wait(self._reset.call_async(ResetScene.Request(seed=seed, hold=True)),
+                              60.0, '/sim/reset')
         if not response.success:
             raise RuntimeError(f'/sim/reset refused: {response.message}')
         return response.truth

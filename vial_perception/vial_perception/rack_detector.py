@@ -273,8 +273,10 @@ class RackDetector(Node):
             self._poses[-1][0] >= stamp_ns - self._pose_tolerance_ns
 
     def _wait_image(self, after_ns):
-        """Return ``(image, info, None)`` of the first image stamped after ``after_ns``.
+        """Return ``(image, info, None)`` of the first image stamped at or after ``after_ns``.
 
+        At, too: a simulated cell that holds time between the workflow's steps renders the
+        frame asked for at the held time, which is the request's (ur5_bridge, /sim/hold).
         Or ``(None, None, reason)`` when none came within ``image_timeout``.
         """
         deadline = time.monotonic() + self._image_timeout
@@ -283,7 +285,7 @@ class RackDetector(Node):
             while True:
                 self._take_image()
                 image = self._image
-                if image is not None and _ns(image.header.stamp) > after_ns:
+                if image is not None and _ns(image.header.stamp) >= after_ns:
                     stamp = _ns(image.header.stamp)
                     grace = time.monotonic() + self._companion_timeout
                     while not self._companions_ready(stamp) and time.monotonic() < grace:
@@ -298,7 +300,7 @@ class RackDetector(Node):
             return None, None, (f'no image received on /camera/color/image_raw within '
                                 f'{self._image_timeout:g} s')
         return None, None, (
-            f'no image newer than the request (t = {after_ns * 1e-9:.3f} s) within '
+            f'no image stamped at or after the request (t = {after_ns * 1e-9:.3f} s) within '
             f'{self._image_timeout:g} s; the newest is stamped '
             f'{_ns(image.header.stamp) * 1e-9:.3f} s (is use_sim_time set as for the camera?)')
 
