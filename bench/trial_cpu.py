@@ -16,6 +16,8 @@ and share of the wall time (on this 2-core host, 200 % is both cores).
         --clock-rate 25
     . tools/env.sh && python bench/trial_cpu.py --modality visual --seeds 1000-1004 \
         --set target_rack.rows=6 --set target_rack.columns=8
+    . tools/env.sh && python bench/trial_cpu.py --modality force --seeds 1000-1002 \
+        --param orchestrator:hold_simulation=false
 
 ``ROS_DOMAIN_ID`` (89 unless set) picks the graph's domain: two runs at once need two.
 """
@@ -31,7 +33,7 @@ os.environ.setdefault('ROS_DOMAIN_ID', '89')
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 from stop_latency import seed_list  # noqa: E402  (bench/ is on the path: run as a script)
-from vial_insertion.system import parse_assignment, System  # noqa: E402
+from vial_insertion.system import parse_assignment, parse_node_params, System  # noqa: E402
 from vial_insertion.trials import FINGERTIPS, TrialClient  # noqa: E402
 from vial_msgs.srv import GetScene  # noqa: E402
 
@@ -70,16 +72,22 @@ def main():
     parser.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                         help='a scenario override, as vial_campaign --set (repeatable): '
                              'target_rack.rows=6')
+    parser.add_argument('--param', dest='params', action='append', default=[],
+                        metavar='NODE:NAME=VALUE',
+                        help='a ROS parameter of one node, as vial_system --param (repeatable)')
     parser.add_argument('--json', help='also write the per-trial figures to this file')
     args = parser.parse_args()
     if args.modality not in FINGERTIPS:
         parser.error(f'--modality must be one of {sorted(FINGERTIPS)}, got {args.modality!r}')
     logs = pathlib.Path(tempfile.mkdtemp(prefix='trial_cpu_'))
-    params = {'ur5_bridge': {'clock_rate': args.clock_rate}} if args.clock_rate else None
     try:
+        params = parse_node_params(args.params)
+        if args.clock_rate:
+            params.setdefault('ur5_bridge', {})['clock_rate'] = args.clock_rate
         overrides = dict(parse_assignment(text) for text in args.set)
         system = System(fingertips=FINGERTIPS[args.modality], seed=args.seeds[0],
-                        real_time_factor=args.real_time_factor, log_dir=logs, params=params,
+                        real_time_factor=args.real_time_factor, log_dir=logs,
+                        params=params or None,
                         overrides=overrides)
     except ValueError as e:          # a bad --set, the fingertips set through --set, ...
         parser.error(str(e))
