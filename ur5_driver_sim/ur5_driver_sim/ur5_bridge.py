@@ -445,6 +445,8 @@ class Ur5Bridge(Node):
         rates: a client reads them next, and after a held reset no tick of the new scene has
         published them yet. Nothing here draws noise (the force estimate's waits a tick)."""
         stamp = stamp_of(now)
+        if self._clock_source.ros_time_is_active:
+            self._clock_source.clock_callback(Clock(clock=stamp))
         if self.get_parameter('publish_clock').value:
             self._pub_clock.publish(Clock(clock=stamp))
         self._publish_arm_state(stamp)

@@ -63,8 +63,11 @@ class Cell:
         with self._lock:
             self.truth = msg
 
-    def reset(self, seed):
-        response = self.ros.call(self.reset_client, ResetScene.Request(seed=seed), timeout=60)
+    def reset(self, seed, hold=True):
+        """A new scene, its time held until the trial as vial_campaign resets (the trial then
+        starts at the same simulated time and noise on any host)."""
+        response = self.ros.call(self.reset_client, ResetScene.Request(seed=seed, hold=hold),
+                                 timeout=60)
         assert response.success, response.message
 
     def fresh_truth(self, after):
@@ -258,8 +261,9 @@ def set_real_time_factor(ros_client, factor):
 
 
 # Force scene 1000: on the rim at the first descent, a search step, placed at the second.
-# Both stops are the monitor's, in lockstep: what they meet must not depend on how fast the
-# host runs the simulation (issue 15: outcomes that do not depend on the real-time factor).
+# Both stops are the monitor's, in lockstep, and the trial holds time between its steps: what
+# it meets, when and how hard, must not depend on how fast the host runs the simulation
+# (issue 15: outcomes that do not depend on the real-time factor).
 FACTOR_SEED = 1000
 
 
@@ -275,9 +279,12 @@ def test_a_force_trials_outcome_does_not_change_with_the_real_time_factor(rubber
             assert result.seed == FACTOR_SEED
             check_against_truth(result, cell.fresh_truth(_seconds(result.header.stamp) + 0.5))
             outcomes[factor] = (result.success, result.attempts, result.failure_reason,
-                                result.target_slot)
+                                result.target_slot, round(result.runtime, 9),
+                                result.peak_contact_force, result.release_position.x,
+                                result.release_position.y)
     finally:
         set_real_time_factor(ros_client, 0.0)
+    # To the bit: the same simulated times, noise and contacts at either factor.
     assert outcomes[0.0] == outcomes[1.0], outcomes
     assert outcomes[0.0][1] == 2, outcomes      # the scene still makes one search step
 
@@ -333,9 +340,10 @@ def test_a_slow_approach_slows_the_last_millimetres_of_a_descent(rubber_system, 
     # force method's 0.1 m/s^2, 0.2 s to speed up and 0.2 s to slow down (2 mm each), 2.45 s.
     # With the last 3 mm above r_z and the 10 mm below at 5 mm/s: 32 mm as before (1.80 s),
     # then 13 mm at 5 mm/s (0.05 s up and down, 2.65 s), 4.45 s: 2.0 s longer in motion.
-    # The trial's runtime is not compared: it also holds the host's latency between moves
-    # (1.80 s longer on a loaded CI host at factor 1, 1.99 s on a quiet one). The motion is
-    # simulated time whatever the factor: run at 0.
+    # Time held between the trial's steps: the runtimes differ by the motion alone (they
+    # also held the host's latency between moves before, 1.80 s longer on a loaded CI host at
+    # factor 1, 1.99 s on a quiet one). The motion is simulated time whatever the factor: run
+    # at 0.
     cell = Cell(ros_client)
     trace = TcpTrace(ros_client.node)
     results, moving = {}, {}
@@ -360,6 +368,8 @@ def test_a_slow_approach_slows_the_last_millimetres_of_a_descent(rubber_system, 
     # Less the first 0.5 mm (0.1 s): 2.35 s, and 2.0 s more (2.344 and 4.344 s measured).
     assert moving[0.0] == pytest.approx(2.35, abs=0.05), moving
     assert moving[0.003] - moving[0.0] == pytest.approx(2.0, abs=0.05), moving
+    assert slow.runtime - paper.runtime == pytest.approx(2.0, abs=0.05), (slow.runtime,
+                                                                          paper.runtime)
 
 
 def test_a_learned_offset_is_learned_from_a_search_aimed_with_next_and_reset(

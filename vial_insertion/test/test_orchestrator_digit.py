@@ -77,10 +77,18 @@ def digit_system(tmp_path_factory):
 def test_tactile_and_force_tactile_trials_are_judged_as_the_truth_says(
         digit_system, ros_client):
     cell = Cell(ros_client)
-    result, names = run_and_check(cell, 'tactile')
+    first, names = run_and_check(cell, 'tactile')
     assert 'reference' in names and 'neutral' in names
     result, names = run_and_check(cell, 'force_tactile')
     assert 'zero' in names and 'neutral' in names
+    # Held time: the same scene again lands at the same simulated times with the same noise
+    # and frames (the captures' and the in-hand correction's frames included), to the bit,
+    # whatever ran on the host meanwhile (issue 15, item 3).
+    again, _ = run_and_check(cell, 'tactile')
+    outcome = [(r.success, r.attempts, r.failure_reason, round(r.runtime, 9),
+                r.peak_contact_force, r.release_position.x, r.release_position.y)
+               for r in (first, again)]
+    assert outcome[0] == outcome[1], outcome
     # The simulated DIGITs come calibrated, and both methods corrected every descent for
     # where the vial sat in the grasp (the paper's in-hand correction).
     tracker = pathlib.Path(digit_system.log_path('digit_tracker')).read_text()
