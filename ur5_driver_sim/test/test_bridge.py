@@ -19,7 +19,7 @@ from vial_msgs.action import MoveLinear
 from vial_msgs.msg import MonitorHeartbeat, SceneTruth
 from vial_msgs.srv import Gripper
 
-from ur5_driver_sim.cell_client import CellClient
+from bridge_up import bridge_up
 from ur5_driver_sim.scenario import load_scenario
 from ur5_driver_sim.bridge_messages import pose_msg, seconds_of
 
@@ -37,18 +37,10 @@ def contact_log(tmp_path_factory):
 def bridge(module_nodes, contact_log):
     """One bridge for the module, as fast as the host allows, camera slowed down, with
     use_sim_time as vial_system starts it."""
-    proc = module_nodes.start('ur5_driver_sim', 'ur5_bridge',
-                              params={'real_time_factor': 0.0, 'camera_rate': 2.0, 'seed': 3,
-                                      'use_sim_time': True,
-                                      'contact_log': str(contact_log)})
-    client = CellClient('bridge_test_client')
-    try:
-        client.wait_ready(timeout=60)
-    except Exception:
-        print(module_nodes.output(proc))
-        raise
-    yield client, proc, module_nodes
-    client.close()
+    params = {'real_time_factor': 0.0, 'camera_rate': 2.0, 'seed': 3, 'use_sim_time': True,
+              'contact_log': str(contact_log)}
+    with bridge_up(module_nodes, 'bridge_test_client', params) as (client, proc):
+        yield client, proc, module_nodes
 
 
 def fresh_scene(client, seed):

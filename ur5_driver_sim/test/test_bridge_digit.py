@@ -14,6 +14,7 @@ from vial_msgs.msg import MonitorHeartbeat, SceneTruth
 from vial_msgs.srv import Gripper
 
 from ur5_driver_sim.cell_client import CellClient
+from bridge_up import bridge_up
 from ur5_driver_sim.scenario import load_scenario
 from ur5_driver_sim.bridge_messages import seconds_of
 
@@ -54,19 +55,11 @@ def test_rubber_fingertips_publish_no_digit_frames(nodes):
 @pytest.fixture(scope='module')
 def bridge(module_nodes):
     """One bridge with DIGIT fingertips, as fast as the host allows, camera slowed down."""
-    proc = module_nodes.start('ur5_driver_sim', 'ur5_bridge',
-                              params={'real_time_factor': 0.0, 'camera_rate': 1.0, 'seed': 3,
-                                      'scene.gripper.fingertips': 'digit'})
-    client = CellClient('digit_bridge_test_client')
-    try:
-        client.wait_ready(timeout=60)
-    except Exception:
-        print(module_nodes.output(proc))
-        raise
-    yield client, proc, module_nodes
-    client.close()
-    output = module_nodes.output(proc)
-    assert 'Traceback' not in output, output
+    params = {'real_time_factor': 0.0, 'camera_rate': 1.0, 'seed': 3,
+              'scene.gripper.fingertips': 'digit'}
+    with bridge_up(module_nodes, 'digit_bridge_test_client', params,
+                   clean_log=True) as (client, proc):
+        yield client, proc, module_nodes
 
 
 @pytest.fixture

@@ -18,7 +18,7 @@ from std_srvs.srv import Trigger
 from vial_msgs.msg import MonitorHeartbeat
 
 from ur5_driver_sim.bridge_messages import seconds_of
-from ur5_driver_sim.cell_client import CellClient
+from bridge_up import bridge_up
 
 pytestmark = pytest.mark.ros
 
@@ -30,20 +30,10 @@ RELIABLE = QoSProfile(depth=100, reliability=QoSReliabilityPolicy.RELIABLE)
 def bridge(module_nodes):
     """A bridge as vial_system starts it (triggered camera, sim time), as fast as possible;
     guard_wait short, for the refusal of a monitor that never arms."""
-    proc = module_nodes.start('ur5_driver_sim', 'ur5_bridge',
-                              params={'real_time_factor': 0.0, 'camera_rate': 2.0, 'seed': 3,
-                                      'camera_trigger': True, 'use_sim_time': True,
-                                      'guard_wait': 0.5})
-    client = CellClient('hold_test_client')
-    try:
-        client.wait_ready(timeout=60)
-    except Exception:
-        print(module_nodes.output(proc))
-        raise
-    yield client, proc, module_nodes
-    client.close()
-    output = module_nodes.output(proc)
-    assert 'Traceback' not in output, output
+    params = {'real_time_factor': 0.0, 'camera_rate': 2.0, 'seed': 3, 'camera_trigger': True,
+              'use_sim_time': True, 'guard_wait': 0.5}
+    with bridge_up(module_nodes, 'hold_test_client', params, clean_log=True) as (client, proc):
+        yield client, proc, module_nodes
 
 
 @pytest.fixture

@@ -309,12 +309,7 @@ class RosCellPort:
     def _call_advancing(self, name, request):
         """Call a DIGIT tracker service that needs frames while time is held: held time runs
         on until the tracker releases it on the frame that completes the capture."""
-        client = self._clients[name]
-        if not client.service_is_ready() and not client.wait_for_service(timeout_sec=2.0):
-            raise workflow.PortError(f'{name} is not available (is its node running?)')
-        done = threading.Event()
-        future = client.call_async(request)
-        future.add_done_callback(lambda _: done.set())
+        client, future, done = self._send(name, request)
         try:
             # A capture the tracker refuses never arms it: the advance then refuses too,
             # after the bridge's guard_wait, having let no time pass.
@@ -323,13 +318,7 @@ class RosCellPort:
         except workflow.PortError:
             client.remove_pending_request(future)
             raise
-        if not done.wait(self._service_timeout):
-            client.remove_pending_request(future)
-            raise workflow.PortTimeout(f'{name} did not answer within '
-                                       f'{self._service_timeout:g} s')
-        response = future.result()
-        if response is None:
-            raise workflow.PortError(f'{name} failed: {future.exception()!r}')
+        response = self._answer(name, client, future, done)
         if response.success and not advanced.success:
             self._node.get_logger().warning(
                 f'{name} succeeded but held time did not run for it: {advanced.message}')
@@ -448,12 +437,20 @@ class RosCellPort:
     # CellPort: calls -------------------------------------------------------------------
 
     def _call(self, name, request):
+        return self._answer(name, *self._send(name, request))
+
+    def _send(self, name, request):
+        """Send a service request; return (client, future, the event its answer sets)."""
         client = self._clients[name]
         if not client.service_is_ready() and not client.wait_for_service(timeout_sec=2.0):
             raise workflow.PortError(f'{name} is not available (is its node running?)')
         done = threading.Event()
         future = client.call_async(request)
         future.add_done_callback(lambda _: done.set())
+        return client, future, done
+
+    def _answer(self, name, client, future, done):
+        """Wait for the answer of ``_send``; PortTimeout / PortError when none comes."""
         if not done.wait(self._service_timeout):
             client.remove_pending_request(future)
             raise workflow.PortTimeout(f'{name} did not answer within '

@@ -741,7 +741,9 @@ def test_a_capture_is_acknowledged_in_lockstep_and_released_on_its_last_frame(
             # first).
             acks = [t for t, _ in beats[1:-1]]
             released = beats[-1][0]
-            assert acks == sorted(acks) and len(set(acks)) == len(acks)
+            # In order; a stamp may repeat: a capture waiting for frames sends its armed
+            # heartbeat again every 0.1 s wall (the first may be lost to discovery).
+            assert acks == sorted(acks)
             assert all(t >= beats[0][0] - 1e-6 for t in acks) and released >= max(acks)
             assert released > asked
             if released not in acks:

@@ -131,6 +131,8 @@ NAN = float('nan')
 # [s wall] ~/set_neutral and ~/capture_calibration_sample first wait this long for a frame of
 # each sensor taken after the request.
 FRESH_FRAME_TIMEOUT = 1.0
+# [s wall] A capture waiting for frames sends its armed heartbeats again this often.
+JOB_HEARTBEAT_PERIOD = 0.1
 ENCODING = 'rgb8'
 
 # Sensor names become topic names: /digit/<name>/image_raw.
@@ -799,8 +801,22 @@ class DigitTracker(Node):
         return released
 
     def _finish_job(self, job):
-        """Wait for a job's frames; return True when they came (job detached either way)."""
-        job.done.wait(self._p['service_timeout'])
+        """Wait for a job's frames; return True when they came (job detached either way).
+
+        While it waits, its armed heartbeats are sent again every JOB_HEARTBEAT_PERIOD: a
+        client holding time lets no frame come until the bridge has one, and the first may
+        be lost to a heartbeat subscription not yet matched (a trial right after start-up).
+        """
+        deadline = time.monotonic() + self._p['service_timeout']
+        while not job.done.wait(min(JOB_HEARTBEAT_PERIOD,
+                                    max(0.0, deadline - time.monotonic()))):
+            if time.monotonic() >= deadline:
+                break
+            with self._lock:
+                for name in sorted(job.acknowledging):      # empty once released
+                    sensor = self._sensors[name]
+                    if sensor.last_stamp is not None:
+                        self._heartbeat(sensor.topic, sensor.last_stamp, True)
         with self._lock:
             self._job = None
             # Not completed by a frame (timed out): its topics are released here.
