@@ -225,3 +225,36 @@ def test_a_grasped_vial_shows_as_a_band_in_both_frames(cell):
     finally:
         for sub in subs:
             cell.node.destroy_subscription(sub)
+
+
+def test_an_advance_of_digit_frames_holds_on_the_tick_of_the_last(bridge):
+    # /sim/advance digit_frames (the orchestrator's in-hand position reads a frame at a
+    # time): held time runs until that many more frames of both DIGITs are out, and holds on
+    # the tick of the last, whose frames every reader then has.
+    client, proc, procs = bridge
+    stamps = {topic: [] for topic in TOPICS}
+    subs = [client.node.create_subscription(
+        Image, topic, lambda m, t=topic: stamps[t].append(seconds_of(m.header.stamp)),
+        QoSProfile(depth=50, reliability=QoSReliabilityPolicy.RELIABLE)) for topic in TOPICS]
+    try:
+        assert client.reset(7, hold=True).success
+        time.sleep(0.5)                             # matched; held: no frame falls due
+        start = seconds_of(client.scene().header.stamp)
+        answer = client.advance(digit_frames=3)
+        assert answer.success, answer.message
+        held = seconds_of(answer.stamp)
+        deadline = time.monotonic() + 10.0
+        while min(len([s for s in v if s > start]) for v in stamps.values()) < 3:
+            assert time.monotonic() < deadline, stamps
+            time.sleep(0.01)
+        time.sleep(0.3)
+        for topic in TOPICS:
+            after = [s for s in stamps[topic] if s > start]
+            # Three frames, 16 or 24 ms apart, the last on the held tick; none after it.
+            assert len(after) == 3 and after[-1] == pytest.approx(held, abs=1e-9), after
+        assert seconds_of(client.scene().header.stamp) == pytest.approx(held, abs=1e-9)
+    finally:
+        for sub in subs:
+            client.node.destroy_subscription(sub)
+        assert client.hold(False).success
+    assert proc.poll() is None, procs.output(proc)

@@ -153,14 +153,35 @@ def test_an_advance_until_a_monitor_releases_holds_on_the_sample_it_decided_on(c
         node.destroy_publisher(beats)
 
 
-def test_a_frame_asked_for_while_held_is_rendered_at_the_held_time(cell):
+def set_parameter(cell, name, value):
+    """Set one ur5_bridge parameter live (a bool or a double); its SetParametersResult."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    if isinstance(value, bool):
+        value = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
+    else:
+        value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+    client = cell.node.create_client(SetParameters, '/ur5_bridge/set_parameters')
+    try:
+        request = SetParameters.Request(parameters=[Parameter(name=name, value=value)])
+        return cell._wait(client.call_async(request), 10, 'set_parameters').results[0]
+    finally:
+        cell.node.destroy_client(client)
+
+
+@pytest.mark.parametrize('triggered', [True, False])
+def test_a_frame_asked_for_while_held_is_rendered_at_the_held_time(cell, triggered):
+    # Triggered or streaming: no frame falls due while time is held, so the one a reader asks
+    # for (the rack detector asks either camera) is rendered at the held time.
     images = []
     subscription = cell.node.create_subscription(
         Image, '/camera/color/image_raw', lambda m: images.append(seconds_of(m.header.stamp)),
         QoSProfile(depth=2, reliability=QoSReliabilityPolicy.RELIABLE))
     trigger = cell.node.create_client(Trigger, '/camera/trigger')
+    assert set_parameter(cell, 'camera_trigger', triggered).successful
     try:
         time.sleep(0.5)                             # matched
+        assert images == []                         # held: nothing falls due
         held = now(cell)
         answer = cell._wait(trigger.call_async(Trigger.Request()), 10, '/camera/trigger')
         assert answer.success and f'time is held: a frame at t={held:.3f} s' in answer.message
@@ -170,19 +191,14 @@ def test_a_frame_asked_for_while_held_is_rendered_at_the_held_time(cell):
         assert images == [held]
         assert now(cell) == held
     finally:
+        assert set_parameter(cell, 'camera_trigger', True).successful
         cell.node.destroy_subscription(subscription)
         cell.node.destroy_client(trigger)
 
 
 def test_a_hold_nobody_commands_expires_and_a_reset_without_hold_releases_it(cell):
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-    from rcl_interfaces.srv import SetParameters
-    params = cell.node.create_client(SetParameters, '/ur5_bridge/set_parameters')
-
     def set_timeout(seconds):
-        value = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=seconds)
-        request = SetParameters.Request(parameters=[Parameter(name='hold_timeout', value=value)])
-        return cell._wait(params.call_async(request), 10, 'set_parameters').results[0]
+        return set_parameter(cell, 'hold_timeout', seconds)
 
     try:
         assert not set_timeout(0.0).successful      # must be > 0
@@ -192,7 +208,6 @@ def test_a_hold_nobody_commands_expires_and_a_reset_without_hold_releases_it(cel
         assert now(cell) > before                   # expired: runs free
     finally:
         assert set_timeout(30.0).successful
-        cell.node.destroy_client(params)
     assert cell.hold(True).success
     before, after = still(cell)
     assert before == after

@@ -427,7 +427,9 @@ class Ur5Bridge(Node):
                 if self._held_published != now:
                     self._held_published = now
                     self._publish_held_state(now)
-                if self._camera_requested and self._camera_trigger and self._camera_rate > 0:
+                if self._camera_requested and self._camera_rate > 0:
+                    # Streaming or triggered: no frame falls due while held, so the one asked
+                    # for is rendered now (a streaming camera's readers ask too).
                     self._publish_camera(stamp_of(now))
                     self._camera_requested = False      # rendered, or nobody to see it
                 if self._hold.expired():
@@ -757,10 +759,12 @@ class Ur5Bridge(Node):
         response.success = self._camera_rate > 0
         if not response.success:
             response.message = 'the camera is off (camera_rate 0): no frame will come'
+        elif held:
+            # Before "streaming": no frame falls due while time is held, so either camera
+            # renders the one asked for at the held time.
+            response.message = f'time is held: a frame at t={due:.3f} s will be rendered'
         elif streaming:
             response.message = 'streaming (camera_trigger false): every due frame is rendered'
-        elif held:
-            response.message = f'time is held: a frame at t={due:.3f} s will be rendered'
         else:
             response.message = f'the frame due at t={due:.3f} s will be rendered'
         return response
