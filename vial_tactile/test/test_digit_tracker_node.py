@@ -716,7 +716,7 @@ def test_a_capture_is_acknowledged_in_lockstep_and_released_on_its_last_frame(
     # A held client (/sim/advance until_released_by) has time held on the frame that
     # completes a capture: each frame the capture reads is acknowledged, armed, and the
     # completing one answered by armed=false instead, for every topic it read.
-    harness.start(nodes, tmp_path)
+    harness.start(nodes, tmp_path, service_timeout=1.0)
     frames = PARAMETERS['reference_frames'][0]
     for service, count in (('capture_reference', frames),
                            ('set_neutral', PARAMETERS['contact_frames'][0])):
@@ -753,3 +753,14 @@ def test_a_capture_is_acknowledged_in_lockstep_and_released_on_its_last_frame(
             assert len(set(acks + [released])) >= count
         assert completed_on, 'every topic acknowledged the frame its capture completed on'
     assert harness.cell.lockstep_timeouts == 0
+    # A capture that cannot complete (one sensor silent) releases its topics when it gives
+    # up: a held client is not left waiting on it.
+    harness.cell.set(right='silent')
+    start = len(harness.beats.snapshot())
+    reply = harness.call('capture_reference')
+    assert not reply.success and 'not enough frames' in reply.message, reply.message
+    assert not harness.cell.gate.is_armed('digit_tracker'), harness.cell.gate.armed
+    for topic in TOPICS.values():
+        beats = _capture_beats(harness, start, topic)
+        assert beats and beats[-1][1] is False, (topic, beats)
+    harness.cell.set(right=None)

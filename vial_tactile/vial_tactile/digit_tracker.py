@@ -780,13 +780,18 @@ class DigitTracker(Node):
             return None, f'busy: a {self._job.kind} capture is running'
         job = _Job(kind, sensors, count, self.get_clock().now().nanoseconds)
         self._job = job
-        now = self.get_clock().now().to_msg()
-        for name in sensors:
-            sensor = self._sensors[name]
-            job.acknowledging.add(name)
-            self._heartbeat(sensor.topic,
-                            sensor.last_stamp if sensor.last_stamp is not None else now, True)
+        job.acknowledging.update(sensors)
+        self._job_heartbeat(job, True)
         return job, None
+
+    def _job_heartbeat(self, job, armed):
+        """One heartbeat per topic the job acknowledges (under the lock), stamped with the
+        newest frame processed (the node clock before any)."""
+        now = self.get_clock().now().to_msg()
+        for name in sorted(job.acknowledging):
+            sensor = self._sensors[name]
+            self._heartbeat(sensor.topic,
+                            sensor.last_stamp if sensor.last_stamp is not None else now, armed)
 
     def _job_heartbeats(self, sensor, stamp):
         """The heartbeats this frame owes the running job (under the lock): an armed one for
@@ -813,17 +818,11 @@ class DigitTracker(Node):
             if time.monotonic() >= deadline:
                 break
             with self._lock:
-                for name in sorted(job.acknowledging):      # empty once released
-                    sensor = self._sensors[name]
-                    if sensor.last_stamp is not None:
-                        self._heartbeat(sensor.topic, sensor.last_stamp, True)
+                self._job_heartbeat(job, True)      # none once released
         with self._lock:
             self._job = None
             # Not completed by a frame (timed out): its topics are released here.
-            for name in sorted(job.acknowledging):
-                sensor = self._sensors[name]
-                self._heartbeat(sensor.topic, sensor.last_stamp or
-                                self.get_clock().now().to_msg(), False)
+            self._job_heartbeat(job, False)
             job.acknowledging.clear()
             return job.done.is_set() and not job.cancelled
 
