@@ -433,10 +433,11 @@ def test_the_compliant_modality_inserts_in_force_mode_and_gently(rubber_system, 
         set_real_time_factor(ros_client, 0.0)
         cell.reset(FACTOR_SEED)
         phases = []
-        # Two rings of the hexagonal search (1 + 6 + 12 points): at factor 0 the vial's place
-        # in the rubber grasp follows the host's timing, and one fresh clone's trial of this
-        # scene met the rim at all six points of the first ring (2026-12-24; it goes in at the
-        # second descent in the other runs of that day).
+        # Two rings of the hexagonal search (1 + 6 + 12 points). Before held time the vial's
+        # place in the rubber grasp followed the host's timing at factor 0, and one fresh
+        # clone's trial of this scene met the rim at all six points of the first ring
+        # (2026-12-24); held (Cell.reset), the trial is a function of the scene, but the bound
+        # stays the method's search, not a count fitted to one run.
         handle = cell.send('compliant', COMPLIANT_ATTEMPTS,
                            feedback=lambda f: phases.append(f.feedback.phase))
         result = cell.result_of(handle).result.result

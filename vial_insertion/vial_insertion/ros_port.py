@@ -285,11 +285,6 @@ class RosCellPort:
         if self._holding:
             self._set_hold(False)
 
-    @property
-    def holding(self):
-        """Whether this trial holds simulated time between its steps."""
-        return self._holding
-
     def _set_hold(self, on):
         response = self._call('/sim/hold', SetBool.Request(data=on))
         if not response.success:
@@ -400,7 +395,8 @@ class RosCellPort:
     def wait(self, seconds):
         """Let ``seconds`` of the node clock pass (the arm is at rest)."""
         if self._holding:
-            self._advance(seconds=seconds)
+            if seconds > 0.0:       # nothing to pass is no condition to the bridge
+                self._advance(seconds=seconds)
             return
         end = self.now() + seconds
         # The clock may run slower than the wall (a loaded host): allow ten times as long.
