@@ -43,6 +43,9 @@ orchestrator:
       slow_approach_clearance: 0.0
       # BEYOND THE PAPER (0 = its one-speed descent): vial bottom above r_z where a guarded
       # descent slows to slow_descent_speed (3 mm: three of the scenario's 1 mm rack-height std)
+      slow_approach_depth: 0.0
+      # BEYOND THE PAPER (0 = slow down to the target): vial bottom below r_z where a slowed
+      # descent speeds up again, past every lead-in (3 mm: the rack-height error again)
       slow_descent_speed: 0.005
     gripper:
       force: 60.0                         # N; the scenario's default grip (DIGIT pads clamp it)

@@ -335,11 +335,13 @@ def descent_moving_time(samples, height):
 
 
 def test_a_slow_approach_slows_the_last_millimetres_of_a_descent(rubber_system, ros_client):
-    # Beyond the paper (orchestrator motion.slow_approach_clearance, set live): scene SEED goes
-    # in at the first descent, meeting nothing. The paper's descent: 45 mm at 20 mm/s with the
-    # force method's 0.1 m/s^2, 0.2 s to speed up and 0.2 s to slow down (2 mm each), 2.45 s.
-    # With the last 3 mm above r_z and the 10 mm below at 5 mm/s: 32 mm as before (1.80 s),
-    # then 13 mm at 5 mm/s (0.05 s up and down, 2.65 s), 4.45 s: 2.0 s longer in motion.
+    # Beyond the paper (orchestrator motion.slow_approach_clearance and slow_approach_depth,
+    # set live): scene SEED goes in at the first descent, meeting nothing. The paper's
+    # descent: 45 mm at 20 mm/s with the force method's 0.1 m/s^2, 0.2 s to speed up and 0.2 s
+    # to slow down (2 mm each), 2.45 s. With the last 3 mm above r_z and the 10 mm below at
+    # 5 mm/s: 32 mm as before (1.80 s), then 13 mm at 5 mm/s (0.05 s up and down, 2.65 s),
+    # 4.45 s: 2.0 s longer in motion. Slow only to 3 mm below r_z: 32 mm (1.80 s), 6 mm at
+    # 5 mm/s (1.25 s), 7 mm at 20 mm/s (0.55 s), 3.60 s: 1.15 s longer.
     # Time held between the trial's steps: the runtimes differ by the motion alone (they
     # also held the host's latency between moves before, 1.80 s longer on a loaded CI host at
     # factor 1, 1.99 s on a quiet one). The motion is simulated time whatever the factor: run
@@ -347,29 +349,33 @@ def test_a_slow_approach_slows_the_last_millimetres_of_a_descent(rubber_system, 
     cell = Cell(ros_client)
     trace = TcpTrace(ros_client.node)
     results, moving = {}, {}
+    cases = {'paper': (0.0, 0.0), 'slow': (0.003, 0.0), 'window': (0.003, 0.003)}
     try:
         set_real_time_factor(ros_client, 0.0)
-        for clearance in (0.0, 0.003):
+        for name, (clearance, depth) in cases.items():
+            set_double(ros_client, 'orchestrator', 'motion.slow_approach_depth', 0.0)
             set_double(ros_client, 'orchestrator', 'motion.slow_approach_clearance', clearance)
+            set_double(ros_client, 'orchestrator', 'motion.slow_approach_depth', depth)
             cell.reset(SEED)
             trace.start()
             result = cell.result_of(cell.send('force', MAX_ATTEMPTS)).result.result
             samples = trace.stop()
             check_against_truth(result, cell.fresh_truth(_seconds(result.header.stamp) + 0.5))
-            results[clearance] = result
-            # From 0.5 mm below the descent's start (its first 0.1 s, the same in both).
-            moving[clearance] = descent_moving_time(samples, 0.0445)
+            results[name] = result
+            # From 0.5 mm below the descent's start (its first 0.1 s, the same in all).
+            moving[name] = descent_moving_time(samples, 0.0445)
     finally:
+        set_double(ros_client, 'orchestrator', 'motion.slow_approach_depth', 0.0)
         set_double(ros_client, 'orchestrator', 'motion.slow_approach_clearance', 0.0)
         set_real_time_factor(ros_client, 0.0)
-    paper, slow = results[0.0], results[0.003]
-    assert paper.success and slow.success, (paper.message, slow.message)
-    assert paper.attempts == slow.attempts == 1
+    assert all(r.success and r.attempts == 1 for r in results.values()), \
+        {name: (r.success, r.attempts, r.message) for name, r in results.items()}
     # Less the first 0.5 mm (0.1 s): 2.35 s, and 2.0 s more (2.344 and 4.344 s measured).
-    assert moving[0.0] == pytest.approx(2.35, abs=0.05), moving
-    assert moving[0.003] - moving[0.0] == pytest.approx(2.0, abs=0.05), moving
-    assert slow.runtime - paper.runtime == pytest.approx(2.0, abs=0.05), (slow.runtime,
-                                                                          paper.runtime)
+    assert moving['paper'] == pytest.approx(2.35, abs=0.05), moving
+    runtimes = {name: r.runtime for name, r in results.items()}
+    for name, longer in (('slow', 2.0), ('window', 1.15)):
+        assert moving[name] - moving['paper'] == pytest.approx(longer, abs=0.05), moving
+        assert runtimes[name] - runtimes['paper'] == pytest.approx(longer, abs=0.05), runtimes
 
 
 def test_a_learned_offset_is_learned_from_a_search_aimed_with_next_and_reset(

@@ -523,6 +523,8 @@ def test_yaml_round_trip_and_layouts(tmp_path):
     ('pickup.position', [-0.2, -0.4, 0.005]),         # below the safety height
     ('motion.slow_approach_clearance', 0.035),        # the whole descent: not below approach
     ('motion.slow_approach_clearance', -0.001),
+    ('motion.slow_approach_depth', -0.001),
+    ('motion.slow_approach_depth', 0.003),            # without a slow approach to end
     ('motion.slow_descent_speed', 0.03),              # faster than the descent
     ('motion.slow_descent_speed', 0.0),
 ])
@@ -633,6 +635,28 @@ def test_a_slow_approach_descends_in_two_guarded_moves_counted_as_one_attempt(mo
     assert [m['speed'] for m in guarded] == [SLOW.descent_speed, 0.005]
     assert all(m['error'] == MOVE_OK for m in guarded)
     assert outcome.release_position[2] == pytest.approx(held.descent_z)
+
+
+@pytest.mark.parametrize('modality', ['force', 'tactile', 'force_tactile'])
+def test_a_slow_approach_with_a_depth_speeds_up_again_below_the_rim(modality):
+    # Beyond the paper: slow only from 3 mm above r_z to 3 mm below it, where a rim or a
+    # lead-in is met; on at the descent speed to the target. Still one attempt.
+    config = dataclasses.replace(SLOW, slow_approach_depth=0.003)
+    cell = FakeCell()
+    outcome = run(cell, modality, config)
+    assert outcome.success and outcome.attempts == 1, outcome.message
+    guarded = [m for m in cell.moves if m['guarded']]
+    held = dataclasses.replace(config, vial_grip_height=cell.v_h)
+    assert [m['target'][2, 3] for m in guarded] == pytest.approx(
+        [held.grip_z_for_clearance(0.003), held.grip_z_for_clearance(-0.003), held.descent_z])
+    assert [m['speed'] for m in guarded] == [SLOW.descent_speed, 0.005, SLOW.descent_speed]
+    assert outcome.release_position[2] == pytest.approx(held.descent_z)
+    # A rim met in the slow move ends the descent there: no fast move after a stop.
+    cell = FakeCell(detection_error=(0.003, 0.0))
+    outcome = run(cell, 'force', dataclasses.replace(config, max_attempts=2))
+    stops = [i for i, m in enumerate(cell.moves) if m['error'] == MOVE_STOPPED]
+    assert len(stops) == 2 and all(cell.moves[i]['speed'] == 0.005 for i in stops)
+    assert not any(cell.moves[i + 1]['guarded'] for i in stops)
 
 
 def test_a_slow_approach_meets_the_rim_at_the_slow_speed_and_searches_as_before():

@@ -547,6 +547,7 @@ CONFIG_KEYS = {
     'motion.descent_acceleration': ('descent_acceleration',
                                     lambda v, k: _positive(v, k, MAX_ACCELERATION)),
     'motion.slow_approach_clearance': ('slow_approach_clearance', _non_negative),
+    'motion.slow_approach_depth': ('slow_approach_depth', _non_negative),
     'motion.slow_descent_speed': ('slow_descent_speed', lambda v, k: _positive(v, k, MAX_SPEED)),
     'gripper.force': ('grip_force', _grip_force),
     'gripper.release_width': ('release_width',
@@ -676,6 +677,7 @@ class TrialConfig:
     descent_speed: float = 0.02
     descent_acceleration: float = 0.5
     slow_approach_clearance: float = 0.0
+    slow_approach_depth: float = 0.0
     slow_descent_speed: float = 0.005
     force_descent_acceleration: float = 0.1
     force_settle_time: float = 1.2
@@ -720,6 +722,15 @@ class TrialConfig:
             raise ValueError(
                 f'motion.slow_approach_clearance ({self.slow_approach_clearance}) must be below '
                 f'heights.approach_clearance ({self.approach_clearance}), where descents start')
+        if self.slow_approach_depth > 0.0 and self.slow_approach_clearance == 0.0:
+            raise ValueError(
+                f'motion.slow_approach_depth ({self.slow_approach_depth}) needs '
+                'motion.slow_approach_clearance above 0: a descent that does not slow has no '
+                'depth to speed up at')
+        if self.slow_approach_depth >= self.descent_depth:
+            raise ValueError(
+                f'motion.slow_approach_depth ({self.slow_approach_depth}) must be above '
+                f'heights.descent_depth ({self.descent_depth}), the descent target')
         if self.slow_descent_speed > self.descent_speed:
             raise ValueError(f'motion.slow_descent_speed ({self.slow_descent_speed}) must not '
                              f'exceed motion.descent_speed ({self.descent_speed})')
@@ -1180,7 +1191,8 @@ class InsertContext:
         aborted on: judging it is the modality's part. With ``slow_approach_clearance`` set, a
         guarded descent is two guarded moves, the monitors armed through both: down to that
         clearance at ``descent_speed`` and on at ``slow_descent_speed``; a stop in the first
-        ends the descent there. With ``force_mode_force`` > 0 (the ``compliant`` modality) it
+        ends the descent there. With ``slow_approach_depth`` set too it is three: the slow
+        one ends that far below ``r_z`` and the last goes on at ``descent_speed``. With ``force_mode_force`` > 0 (the ``compliant`` modality) it
         is up to three force-mode moves, at ``descent_speed`` down to
         ``compliant_slow_clearance``, at ``compliant_speed`` to ``compliant_slow_depth`` below
         ``r_z`` and at ``descent_speed`` on to the target, each ended by the controller itself:
@@ -1238,9 +1250,13 @@ class InsertContext:
                 legs = legs[:-2] + [(c.descent_z, c.compliant_speed, 'down')]
             return legs
         if guarded and c.slow_approach_clearance > 0.0:
-            return [(c.grip_z_for_clearance(c.slow_approach_clearance), c.descent_speed,
-                     'down to the slow approach'),
-                    (c.descent_z, c.slow_descent_speed, 'down')]
+            legs = [(c.grip_z_for_clearance(c.slow_approach_clearance), c.descent_speed,
+                     'down to the slow approach')]
+            if c.slow_approach_depth > 0.0:
+                return legs + [(c.grip_z_for_clearance(-c.slow_approach_depth),
+                                c.slow_descent_speed, 'slowly past the rim'),
+                               (c.descent_z, c.descent_speed, 'down')]
+            return legs + [(c.descent_z, c.slow_descent_speed, 'down')]
         return [(c.descent_z, c.descent_speed, 'down')]
 
     # Sensing ---------------------------------------------------------------------------
