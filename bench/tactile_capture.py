@@ -11,12 +11,14 @@ node's thresholds from ``vial_tactile/config/digit_tracker.yaml``), frames at th
   carry it over the vacant slot nearest the rack centre and aim the vial's own axis (the
   simulation truth, so that neither the camera nor the grasp adds an error) ``r`` off the
   slot's centre in each of ``--directions`` directions; take the neutral position at rest;
-- lower it at the descent speed (20 mm/s); at the first frame past either threshold decelerate
-  at the descent acceleration (0.5 m/s^2), as ``/ur5/stop`` does;
+- lower it at the descent speed (20 mm/s, or ``--speed``: the slow approach's 5 mm/s, which
+  the descent keeps from 10 mm above the rack top here); at the first frame past either
+  threshold decelerate at the descent acceleration (0.5 m/s^2), as ``/ur5/stop`` does;
 - count it in when the vial's bottom ends more than 2 mm below the rack top.
 
     . tools/env.sh && python bench/tactile_capture.py
     . tools/env.sh && python bench/tactile_capture.py --shear-stiffness 20000 --radii 0.75 1 1.25
+    . tools/env.sh && python bench/tactile_capture.py --speed 5 --scenario hard_tight_clearance
 
 The figures come from the truth, which the robot does not see: this is for analysis only.
 """
@@ -50,7 +52,7 @@ def _vacant_slot(cell):
         truth['slot_centres'][vacant] - truth['rack_pose'][:3, 3], axis=1))]]
 
 
-def descend(cell, seed, aim, thresholds, raise_):
+def descend(cell, seed, aim, thresholds, raise_, descent_speed=DESCENT_SPEED):
     """Grasp, aim the vial's axis at ``aim`` (xy, m), lower it under the tactile stop.
 
     Return (went in, stopped, the largest vial-rack force in N).
@@ -77,7 +79,7 @@ def descend(cell, seed, aim, thresholds, raise_):
     deviation_limit, slip_limit = thresholds
     pose = cell.tcp_pose().copy()
     q, tool = cell.joint_targets(), cell.tool_transform()
-    z, end, speed = pose[2, 3], pose[2, 3] - DEPTH, DESCENT_SPEED
+    z, end, speed = pose[2, 3], pose[2, 3] - DEPTH, descent_speed
     stopped, next_frame, peak = False, cell.time, 0.0
     while True:
         if stopped:
@@ -112,13 +114,17 @@ def main():
                         help='mm off the slot centre')
     parser.add_argument('--directions', type=int, default=8)
     parser.add_argument('--seed', type=int, default=4)
+    parser.add_argument('--speed', type=float, default=1000 * DESCENT_SPEED,
+                        help='descent speed in mm/s (default: the descent speed, 20; the '
+                             'slow approach: orchestrator motion.slow_descent_speed, 5)')
     cellkit.add_bench_options(parser)
     args = parser.parse_args()
     cell, thresholds = cellkit.bench_setup(args)
     raise_ = cellkit.default_grasp_raise()
     shear = cell.scenario['gripper']['fingertip_kinds']['digit']['shear_stiffness']
     print(f'deviation_threshold {thresholds[0]:g}, slip_threshold {thresholds[1]:g}, gel shear '
-          f'stiffness {shear:g} N/m, seed {args.seed}, descent {1000 * DESCENT_SPEED:g} mm/s')
+          f'stiffness {shear:g} N/m, seed {args.seed}, descent {args.speed:g} mm/s, scenario '
+          f'{args.scenario}')
     for radius in args.radii:
         inside = 0
         for k in range(args.directions):
@@ -126,7 +132,8 @@ def main():
             cell.reset(args.seed)
             slot = _vacant_slot(cell)
             aim = slot[:2] + 1e-3 * radius * np.array([math.cos(angle), math.sin(angle)])
-            went_in, stopped, peak = descend(cell, args.seed, aim, thresholds, raise_)
+            went_in, stopped, peak = descend(cell, args.seed, aim, thresholds, raise_,
+                                             1e-3 * args.speed)
             inside += went_in
             print(f'  {radius:g} mm at {math.degrees(angle):3.0f} deg: '
                   f'{"in" if went_in else "out"}, {"stopped" if stopped else "not stopped"}, '

@@ -56,18 +56,22 @@ def add_bench_options(parser):
                              "the reference scenario's)")
     parser.add_argument('--slip-threshold', type=float, default=None,
                         help="normalised slip threshold (default: digit_tracker.yaml's)")
+    parser.add_argument('--scenario', default='reference',
+                        help='a scenario of ur5_driver_sim/config/scenarios (default: reference)')
 
 
 def bench_setup(args):
-    """Return (the reference cell with DIGIT fingertips, (deviation, slip) thresholds) for the
-    options of ``add_bench_options``; the caller closes the cell."""
+    """Return (the scenario's cell with DIGIT fingertips, (deviation, slip) thresholds) for the
+    options of ``add_bench_options`` (the reference scenario unless ``--scenario``); the caller
+    closes the cell."""
     thresholds = default_thresholds()
     if args.slip_threshold is not None:
         thresholds = (thresholds[0], args.slip_threshold)
     overrides = {'gripper.fingertips': 'digit'}
     if args.shear_stiffness is not None:
         overrides['gripper.fingertip_kinds.digit.shear_stiffness'] = args.shear_stiffness
-    return Cell(load_scenario('reference', overrides), render=True), thresholds
+    return Cell(load_scenario(getattr(args, 'scenario', 'reference'), overrides),
+                render=True), thresholds
 
 
 # --- a small motion layer: straight TCP lines through the analytic IK ------------------------
