@@ -1192,8 +1192,9 @@ class InsertContext:
         guarded descent is two guarded moves, the monitors armed through both: down to that
         clearance at ``descent_speed`` and on at ``slow_descent_speed``; a stop in the first
         ends the descent there. With ``slow_approach_depth`` set too it is three: the slow
-        one ends that far below ``r_z`` and the last goes on at ``descent_speed``. With ``force_mode_force`` > 0 (the ``compliant`` modality) it
-        is up to three force-mode moves, at ``descent_speed`` down to
+        one ends that far below ``r_z`` and the last goes on at ``descent_speed``. With
+        ``force_mode_force`` > 0 (the ``compliant`` modality) it is up to three force-mode
+        moves, at ``descent_speed`` down to
         ``compliant_slow_clearance``, at ``compliant_speed`` to ``compliant_slow_depth`` below
         ``r_z`` and at ``descent_speed`` on to the target, each ended by the controller itself:
         at its goal, or at rest on what it met (which ends the descent).
