@@ -100,6 +100,15 @@ orchestrator:
       # sqrt(3) times a slot's measured capture radius it leaves no hole, where the square one
       # needs S up to sqrt(2) times it; 18 descents reach sqrt(3) S)
       use_planner: false                  # true: ask /search_planner/plan (the same points)
+      # BEYOND THE PAPER, strategy stop_height (vial_insertion/stop_height_search.py): no
+      # lattice; each next point from where and how high the failed descents stopped, a vial
+      # on the lead-in stopping lower the nearer it was. Its model (m), measured for the
+      # tactile stop on the reference rack (bench/tactile_capture.py, docs/benchmarks.md):
+      capture_radius: 0.001               # a descent this near the slot's centre goes in
+      lead_in: 0.00075                    # the chamfer's width (the rack's drawing)
+      target_std: 0.001                   # the aim's error per axis (before a learned offset)
+      rack_height_std: 0.001              # the rack top's height tolerance (DESIGN.md 5)
+      height_noise: 0.0001                # a stop height's scatter about the model
     aim:
       learn_offset: false
       # BEYOND THE PAPER (false = the paper): aim at the detection plus the offset learned from

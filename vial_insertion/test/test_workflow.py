@@ -678,6 +678,40 @@ def test_a_slow_approach_meets_the_rim_at_the_slow_speed_and_searches_as_before(
     assert all(m['error'] == MOVE_STOPPED for m in guarded)
 
 
+@pytest.mark.parametrize('modality', ['force', 'tactile'])
+def test_the_stop_height_search_reads_each_stop_and_finds_the_slot(modality):
+    # Beyond the paper (search.strategy stop_height): no lattice. This cell's rims stop every
+    # descent at the same height (no lead-in), so the search has "not here" alone: every
+    # point clears the failed ones by most of the model's capture radius, and the slot is
+    # found, from a 2.5 mm error, inside the bounds.
+    config = dataclasses.replace(CONFIG, search_strategy='stop_height')
+    cell = FakeCell(detection_error=(0.0025, 0.0))
+    outcome = run(cell, modality, config)
+    assert outcome.success and not outcome.first_time_success, outcome.message
+    assert outcome.inserted_slot == outcome.target_slot == 5
+    points = [np.asarray(p) for p in outcome.descent_points]
+    assert 2 <= len(points) <= 8, points
+    for i, p in enumerate(points[1:], start=1):
+        assert min(np.linalg.norm(p - q) for q in points[:i]) >= 0.75 * \
+            config.search_capture_radius
+    r = np.array(slot_xy(cell, 5)) + (0.0025, 0.0)
+    assert np.allclose(points[0], r)
+    assert all(np.all(np.abs(p - r) < np.asarray(cell.bounds) / 2) for p in points)
+    searched = [m for phase, _, m in cell.feedbacks if phase == 'search']
+    assert len(searched) == len(points) - 1 and all('next point' in m for m in searched)
+
+
+def test_the_stop_height_search_is_refused_with_the_planner_or_a_bad_model():
+    with pytest.raises(ValueError, match='use_planner'):
+        workflow.TrialConfig.from_mapping({'search': {'strategy': 'stop_height',
+                                                      'use_planner': True}})
+    with pytest.raises(ValueError, match='grid_step|capture_radius'):
+        workflow.TrialConfig.from_mapping({'search': {'strategy': 'stop_height',
+                                                      'capture_radius': 0.0001}})
+    with pytest.raises(ValueError, match='compliant.search_strategy'):
+        workflow.TrialConfig.from_mapping({'compliant': {'search_strategy': 'stop_height'}})
+
+
 def test_the_search_can_come_from_the_planner_node_with_the_same_points():
     local = run(FakeCell(detection_error=(0.003, 0.0)), 'force')
     cell = FakeCell(detection_error=(0.003, 0.0))

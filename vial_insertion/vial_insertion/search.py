@@ -463,6 +463,14 @@ class SearchState:
         """Record a tried position ``(x, y)`` (m) or SearchPoint; it is never handed out."""
         self._tried |= self._lattice.tried_indices((xy,), ())
 
+    def mark_stop(self, xy, grip_z):
+        """Record a failed descent at ``xy`` that stopped at TCP height ``grip_z``.
+
+        A lattice order reads only where it was (``mark_tried``); the height is for the
+        searches that read it (``stop_height_search``).
+        """
+        self.mark_tried(xy)
+
     def mark_tried_e(self, e):
         """Record a tried lattice index ``(e_x, e_y)``."""
         self._tried |= self._lattice.tried_indices((), (e,))

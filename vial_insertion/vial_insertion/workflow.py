@@ -100,6 +100,7 @@ import yaml
 from vial_common.transforms import matrix_from_rpy
 from vial_insertion import placement
 from vial_insertion.search import PAPER_SPACING, SearchPoint, SearchState, STRATEGIES
+from vial_insertion import stop_height_search
 
 # MoveLinear result codes (vial_msgs/action/MoveLinear ERROR_*, same values).
 MOVE_OK = 0
@@ -522,6 +523,17 @@ def _strategy(value, key):
     return value
 
 
+# Searches that are not a lattice order: they read each failed descent's evidence.
+EVIDENCE_STRATEGIES = (stop_height_search.NAME,)
+
+
+def _any_strategy(value, key):
+    known = sorted(STRATEGIES) + list(EVIDENCE_STRATEGIES)
+    if not isinstance(value, str) or value not in known:
+        raise ValueError(f'{key} must be one of {known}, got {value!r}')
+    return value
+
+
 # YAML key -> (TrialConfig field, parser). The YAML groups keys for readers; the dataclass is
 # flat for the code.
 CONFIG_KEYS = {
@@ -570,7 +582,12 @@ CONFIG_KEYS = {
     'visual.camera_offset': ('camera_offset', lambda v, k: _vector(v, k, 3)),
     'visual.camera_rpy': ('camera_rpy', lambda v, k: _vector(v, k, 3)),
     'search.spacing': ('search_spacing', _positive),
-    'search.strategy': ('search_strategy', _strategy),
+    'search.strategy': ('search_strategy', _any_strategy),
+    'search.capture_radius': ('search_capture_radius', _positive),
+    'search.lead_in': ('search_lead_in', _non_negative),
+    'search.target_std': ('search_target_std', _positive),
+    'search.rack_height_std': ('search_rack_height_std', _positive),
+    'search.height_noise': ('search_height_noise', _positive),
     'search.use_planner': ('search_use_planner', _boolean),
     'aim.learn_offset': ('learn_aim_offset', _boolean),
     'trial.max_attempts': ('max_attempts', lambda v, k: _integer(v, k, 1)),
@@ -646,7 +663,14 @@ class TrialConfig:
         camera_rpy: the optical frame's roll, pitch, yaw in the TCP frame (rad, R = Rz Ry Rx,
             as rack_detector's ``camera_mount_rpy``): 0 for a camera looking along the tool
             axis; a tilted camera is aimed so that its optical axis meets the target.
-        search_spacing, search_strategy: the search's ``S`` (m) and order (``search.STRATEGIES``).
+        search_spacing, search_strategy: the search's ``S`` (m) and order (``search.STRATEGIES``),
+            or BEYOND THE PAPER ``'stop_height'`` (``stop_height_search``): no lattice, each
+            next point from where and how high the failed descents stopped.
+        search_capture_radius, search_lead_in, search_target_std, search_rack_height_std,
+            search_height_noise: the ``'stop_height'`` search's model (m;
+            ``stop_height_search.StopHeightModel``): the slot's capture radius under the stop
+            in use and its lead-in's width (both measured, ``bench/tactile_capture.py``), the
+            aim's error, the rack top's height tolerance, the stop height's noise.
         search_use_planner: ask ``CellPort.plan_search`` (the search_planner node) for the
             points instead of this process's ``SearchState``; the same points either way.
         learn_aim_offset: BEYOND THE PAPER (false = the paper): add the offset learned from
@@ -699,6 +723,11 @@ class TrialConfig:
     camera_rpy: tuple = (0.0, 0.0, 0.0)
     search_spacing: float = PAPER_SPACING
     search_strategy: str = 'envelope'
+    search_capture_radius: float = 0.001
+    search_lead_in: float = 0.00075
+    search_target_std: float = 0.001
+    search_rack_height_std: float = 0.001
+    search_height_noise: float = 0.0001
     search_use_planner: bool = False
     learn_aim_offset: bool = False
     max_attempts: int = 25
@@ -745,6 +774,12 @@ class TrialConfig:
         if self.compliant_speed > self.descent_speed:
             raise ValueError(f'compliant.speed ({self.compliant_speed}) must not exceed '
                              f'motion.descent_speed ({self.descent_speed})')
+        if self.search_use_planner and self.search_strategy in EVIDENCE_STRATEGIES:
+            raise ValueError(
+                f'search.strategy {self.search_strategy!r} reads each descent\'s stop, which the '
+                'planner node does not take: set search.use_planner false')
+        if self.search_strategy in EVIDENCE_STRATEGIES:
+            self.stop_height_model()        # its own checks, named by its keys
         if self.release_width <= self.vial_diameter:
             raise ValueError(f'gripper.release_width ({self.release_width}) must exceed '
                              f'vial.diameter ({self.vial_diameter})')
@@ -799,6 +834,17 @@ class TrialConfig:
         """Return the paper's "vial placed?" test (with ``placed_margin``) at ``grip_z``."""
         return placement.vial_placed(grip_z, self.rack_height, self.vial_grip_height,
                                      self.placed_margin)
+
+    def stop_height_model(self):
+        """Return the ``'stop_height'`` search's model (ValueError naming a bad key)."""
+        try:
+            return stop_height_search.StopHeightModel(
+                capture_radius=self.search_capture_radius, lead_in=self.search_lead_in,
+                target_std=self.search_target_std,
+                rack_height_std=self.search_rack_height_std,
+                height_noise=self.search_height_noise)
+        except ValueError as e:
+            raise ValueError(f'search.capture_radius .. search.height_noise: {e}') from None
 
     def grip_z_for_clearance(self, clearance):
         """Return the TCP height that puts the vial's bottom ``clearance`` above ``r_z``."""
@@ -1004,6 +1050,10 @@ class _PortSearch:
         xy = (float(xy[0]), float(xy[1]))
         if xy not in self._tried:
             self._tried.append(xy)
+
+    def mark_stop(self, xy, grip_z):
+        """Record a failed descent at ``xy``; a lattice order reads only where it was."""
+        self.mark_tried(xy)
 
     def next_point(self):
         """Return the planner's next untried SearchPoint, None once it has none."""
@@ -1306,6 +1356,10 @@ class InsertContext:
         strategy = c.search_strategy if strategy is None else strategy
         xy = (self.target[0], self.target[1])
         bounds = (self.detection.bound_width, self.detection.bound_height)
+        if strategy in EVIDENCE_STRATEGIES:
+            # The flat rack top's stop height: the vial's bottom on r_z, V_h of this grasp.
+            return stop_height_search.StopHeightSearch(
+                xy, bounds, c.grip_z_for_clearance(0.0), c.stop_height_model())
         if c.search_use_planner:
             return _PortSearch(self.port, xy, bounds, spacing, strategy)
         return SearchState(xy, spacing, bounds, strategy=strategy)

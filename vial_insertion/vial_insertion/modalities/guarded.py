@@ -26,11 +26,12 @@ wall at 10 N, too little to slip in the gel, held the arm 0.1 mm short of the de
 it is inside the slot, and the placed test says so.
 
 The search (``InsertContext.new_search``) is the paper's envelope around ``r`` within the
-detection's bounds; every descent's point counts as tried. ``place_above`` is the hook for
-correcting a descent for where the vial sits in the grasp: it brings the TCP above the point
-and returns the TCP's ``(x, y)`` for the descent; by default the point itself. The tactile
-methods (``tactile.place_above_corrected``) measure the vial there and move the TCP so that the
-vial's axis, not the TCP, is above the point.
+detection's bounds; every descent's point counts as tried, and its stop height goes with
+it (``mark_stop``: the ``stop_height`` search reads it, a lattice does not).
+``place_above`` is the hook for correcting a descent for where the vial sits in the grasp:
+it brings the TCP above the point and returns the TCP's ``(x, y)`` for the descent; by
+default the point itself. The tactile methods (``tactile.place_above_corrected``) measure the
+vial there and move the TCP so that the vial's axis, not the TCP, is above the point.
 """
 
 from vial_insertion import workflow
@@ -91,7 +92,7 @@ class GuardedModality(Modality):
                 return verdict
             if search is None:
                 search = self.new_search(ctx)
-            search.mark_tried(point)
+            search.mark_stop(point, descent.grip_z)
             nxt = search.next_point()
             if nxt is None:
                 return workflow.InsertOutcome(
