@@ -14,11 +14,16 @@ node's thresholds from ``vial_tactile/config/digit_tracker.yaml``), frames at th
 - lower it at the descent speed (20 mm/s, or ``--speed``: the slow approach's 5 mm/s, which
   the descent keeps from 10 mm above the rack top here); at the first frame past either
   threshold decelerate at the descent acceleration (0.5 m/s^2), as ``/ur5/stop`` does;
-- count it in when the vial's bottom ends more than 2 mm below the rack top.
+- count it in when the vial's bottom ends more than 2 mm below the rack top; print where it
+  came to rest: its axis off the slot's centre, its bottom below the rack top and the TCP's
+  height (a vial on the lead-in stops lower the nearer the centre: the ``stop_height``
+  search's model, ``vial_insertion/stop_height_search.py``).
 
     . tools/env.sh && python bench/tactile_capture.py
     . tools/env.sh && python bench/tactile_capture.py --shear-stiffness 20000 --radii 0.75 1 1.25
     . tools/env.sh && python bench/tactile_capture.py --speed 5 --scenario hard_tight_clearance
+    . tools/env.sh && python bench/tactile_capture.py --speed 3 --radii 1 1.25 1.5 1.75 2 \
+        --directions 4
 
 The figures come from the truth, which the robot does not see: this is for analysis only.
 """
@@ -55,7 +60,8 @@ def _vacant_slot(cell):
 def descend(cell, seed, aim, thresholds, raise_, descent_speed=DESCENT_SPEED):
     """Grasp, aim the vial's axis at ``aim`` (xy, m), lower it under the tactile stop.
 
-    Return (went in, stopped, the largest vial-rack force in N).
+    Return (went in, stopped, the largest vial-rack force in N, the TCP's height at rest and
+    the vial's bottom below the rack top, both in m).
     """
     cell.reset(seed)
     trackers = cellkit._trackers(cell)
@@ -103,8 +109,8 @@ def descend(cell, seed, aim, thresholds, raise_, descent_speed=DESCENT_SPEED):
             break
     cellkit._step(cell, 0.1)
     truth = cell.truth()
-    went_in = truth['vial_pose'][2, 3] < truth['rack_pose'][2, 3] - INSIDE
-    return went_in, stopped, peak
+    below = truth['rack_pose'][2, 3] - truth['vial_pose'][2, 3]
+    return below > INSIDE, stopped, peak, float(cell.tcp_pose()[2, 3]), float(below)
 
 
 def main():
@@ -132,12 +138,16 @@ def main():
             cell.reset(args.seed)
             slot = _vacant_slot(cell)
             aim = slot[:2] + 1e-3 * radius * np.array([math.cos(angle), math.sin(angle)])
-            went_in, stopped, peak = descend(cell, args.seed, aim, thresholds, raise_,
-                                             1e-3 * args.speed)
+            went_in, stopped, peak, tcp_z, below = descend(
+                cell, args.seed, aim, thresholds, raise_, 1e-3 * args.speed)
             inside += went_in
+            # The vial's axis where it came to rest, from the truth (it may move on the way).
+            off = np.linalg.norm(cell.truth()['vial_pose'][:2, 3] - slot[:2])
             print(f'  {radius:g} mm at {math.degrees(angle):3.0f} deg: '
                   f'{"in" if went_in else "out"}, {"stopped" if stopped else "not stopped"}, '
-                  f'peak force {peak:.1f} N', flush=True)
+                  f'peak force {peak:.1f} N; at rest {1000 * off:.2f} mm off, bottom '
+                  f'{1000 * below:.2f} mm below the rack top, TCP z {1000 * tcp_z:.3f} mm',
+                  flush=True)
         print(f'{radius:g} mm off the centre: {inside} of {args.directions} went in', flush=True)
     cell.close()
 

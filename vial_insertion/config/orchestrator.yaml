@@ -105,7 +105,10 @@ orchestrator:
       # on the lead-in stopping lower the nearer it was. Its model (m), measured for the
       # tactile stop on the reference rack (bench/tactile_capture.py, docs/benchmarks.md):
       capture_radius: 0.001               # a descent this near the slot's centre goes in
-      lead_in: 0.00075                    # the chamfer's width (the rack's drawing)
+      lead_in: 0.0008
+      # the lead-in's width as the stop sees it: fitted to the stop heights of the capture bench
+      # at 3 mm/s (depth = c + w - d within 0.04 mm from 1.13 to 2 mm off; the drawing's
+      # chamfer is 0.75 mm, the vial's bottom edge adds the rest)
       target_std: 0.001                   # the aim's error per axis (before a learned offset)
       rack_height_std: 0.001              # the rack top's height tolerance (DESIGN.md 5)
       height_noise: 0.0001                # a stop height's scatter about the model

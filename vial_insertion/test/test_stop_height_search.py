@@ -8,7 +8,7 @@ import pytest
 from vial_insertion.search import SearchState
 from vial_insertion.stop_height_search import StopHeightModel, StopHeightSearch
 
-C, W = 0.001, 0.00075                   # the reference slot under the tactile stop
+C, W = 0.001, 0.00075                   # the reference slot (its drawing's chamfer)
 FLAT = 0.061                            # r_z + V_h of the DIGIT grasp
 BOUNDS = (0.025, 0.025)                 # the neighbours' centres, 25 mm pitch
 MODEL = StopHeightModel(capture_radius=C, lead_in=W)

@@ -6,12 +6,14 @@ the slot's capture radius ``c`` of its centre goes in; one a little farther land
 lead-in (the chamfer round the hole) and is stopped lower than on the flat rack top, the
 lower the nearer it was: with a 45-degree lead-in ``w`` wide, ``depth(d) = clip(c + w - d, 0,
 w)`` below the flat top at a distance ``d`` from the centre. Measured in the DIGIT cell at the
-slow approach's 3 mm/s (``bench/tactile_capture.py``, and the stop heights of the same
-descents): a vial 1.13, 1.19 and 1.25 mm off the reference slot's centre came to rest 0.69,
-0.61 and 0.57 mm below the rack top, where ``c`` = 1 mm and ``w`` = 0.75 mm give 0.62, 0.56
-and 0.50 mm. The flat top's own height is not known to better than the rack's height
-tolerance (``rack_height_std``), so one stop alone says little; two stops, one of them on the
-flat top, put the slot on a ring round the other, and each further stop narrows it.
+slow approach's 3 mm/s (``bench/tactile_capture.py --speed 3``, which prints where each
+descent came to rest): vials 1.13, 1.25, 1.39, 1.50, 1.64, 1.75 and 2.0 mm off the reference
+slot's centre came to rest 0.69, 0.57, 0.44, 0.33, 0.20, 0.09 and 0.02 mm below the rack top,
+which ``c`` = 1 mm and ``w`` = 0.8 mm give within 0.04 mm (the drawing's chamfer is 0.75 mm;
+the vial's bottom edge adds the rest); 1 mm off went in. The flat top's own height is not
+known to better than the rack's height tolerance (``rack_height_std``), so one stop alone says
+little; two stops, one of them on the flat top, put the slot on a ring round the other, and
+each further stop narrows it.
 
 The search keeps that as a posterior over the slot's centre ``s`` (a grid of ``grid_step``
 over the search box, or ``target_std`` a few times round the target where that is smaller)
@@ -65,7 +67,7 @@ class StopHeightModel:
     """The constants of the stop-height search (module docstring), in metres."""
 
     capture_radius: float = 0.001
-    lead_in: float = 0.00075
+    lead_in: float = 0.0008
     target_std: float = 0.001
     rack_height_std: float = 0.001
     height_noise: float = 0.0001

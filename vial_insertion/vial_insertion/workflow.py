@@ -724,7 +724,7 @@ class TrialConfig:
     search_spacing: float = PAPER_SPACING
     search_strategy: str = 'envelope'
     search_capture_radius: float = 0.001
-    search_lead_in: float = 0.00075
+    search_lead_in: float = 0.0008
     search_target_std: float = 0.001
     search_rack_height_std: float = 0.001
     search_height_noise: float = 0.0001
