@@ -66,6 +66,20 @@ def test_without_heights_the_points_cover_the_prior_outwards_clear_of_the_failed
     assert 0.0 < search.unexplored() < 0.5
 
 
+def test_on_a_rack_unlike_the_model_the_heights_lose_their_weight():
+    # Stop heights that no slot position explains under the lead-in model (each stop 2 mm
+    # below the one before, deeper than any lead-in) leave the model little weight against
+    # heights that say nothing; heights that fit it keep it.
+    odd = StopHeightSearch((0.0, 0.0), BOUNDS, FLAT, MODEL)
+    odd.mark_stop((0.0, 0.0), FLAT)
+    odd.mark_stop((0.002, 0.0), FLAT - 0.002)
+    odd.mark_stop((-0.002, 0.0), FLAT - 0.004)
+    fits = StopHeightSearch((0.0, 0.0), BOUNDS, FLAT, MODEL)
+    fits.mark_stop((0.0, 0.0), FLAT - 0.0005)
+    fits.mark_stop((-0.003, 0.0), FLAT)
+    assert odd.height_model_weight() < 0.2 < 0.8 < fits.height_model_weight()
+
+
 def test_a_point_handed_out_is_not_handed_out_again_before_its_descent_is_reported():
     search = StopHeightSearch((0.0, 0.0), BOUNDS, FLAT, MODEL)
     search.mark_stop((0.0, 0.0), FLAT)
@@ -97,16 +111,24 @@ def test_a_stop_on_the_lead_in_puts_the_next_point_on_its_ring():
     assert (p.x, p.y) != (q.x, q.y)
 
 
-def test_the_search_is_exhausted_when_nothing_is_left_in_its_bounds():
-    # Bounds of 2 mm: the target's failed disc covers most of the box, the rest goes quickly.
+def test_the_search_reads_its_misses_with_a_smaller_capture_then_is_exhausted():
+    # Bounds of 2 mm: the target's failed disc covers most of the box at c = 1 mm. A slot
+    # that takes less than the model says may lie between the failed points, so the box is
+    # searched again at c / 2 and c / 4 (each point's level), then the search is exhausted:
+    # 49 points in all (known answer), none at a failed one.
     search = StopHeightSearch((0.0, 0.0), (0.002, 0.002), FLAT, MODEL)
     search.mark_tried((0.0, 0.0))
-    points = []
+    points, failed = [], [(0.0, 0.0)]
     while (p := search.next_point()) is not None:
+        assert min(math.dist((p.x, p.y), q) for q in failed) >= search.capture_radius / 2
         points.append(p)
+        failed.append((p.x, p.y))
         search.mark_tried((p.x, p.y))
-        assert len(points) < 20
+        assert len(points) < 100
     assert search.exhausted and search.next_point() is None
+    assert len(points) == 49 and search.capture_radius == pytest.approx(C / 4)
+    assert [p.level for p in points] == sorted(p.level for p in points)
+    assert {p.level for p in points} == {0, 1, 2}
     capped = StopHeightSearch((0.0, 0.0), BOUNDS, FLAT, MODEL, max_points=2)
     capped.mark_tried((0.0, 0.0))
     assert capped.next_point() and capped.next_point() and capped.next_point() is None
@@ -131,7 +153,7 @@ def test_on_the_lead_in_model_it_needs_fewer_descents_than_the_lattices():
     # 30 slots drawn about the target with 1.2 mm per axis (the reference's aim error before
     # anything is learned), racks 1 mm high or low, stop heights 0.05 mm noisy; the same
     # scenes for each search. Known answer of these seeds: every slot found by all three (10
-    # at the first descent); the stop-height search takes 2.83 descents a trial (at most 7)
+    # at the first descent); the stop-height search takes 2.60 descents a trial (at most 6)
     # against 3.83 (11) for the hexagonal lattice at sqrt(3) c and 3.80 (18) for the square
     # one at 1.25 mm (the DIGIT modalities' default).
     rng = np.random.default_rng(7)
@@ -149,7 +171,7 @@ def test_on_the_lead_in_model_it_needs_fewer_descents_than_the_lattices():
         counts[name] = [_descents(make(), slot, rack_z, noise) for slot, rack_z in scenes]
     assert all(None not in c for c in counts.values()), counts
     means = {name: float(np.mean(c)) for name, c in counts.items()}
-    assert means['stop_height'] == pytest.approx(2.83, abs=0.01), means
+    assert means['stop_height'] == pytest.approx(2.60, abs=0.01), means
     assert means['stop_height'] < means['hexagonal'] - 0.5, means
     assert means['stop_height'] < means['envelope'] - 0.5, means
     assert max(counts['stop_height']) < max(counts['hexagonal']), counts

@@ -27,17 +27,30 @@ round the nominal one):
   a stop that fits no height of the model (the vial tilted, a rim of another shape) counts
   only as "not here", and a descent within ``c`` that stopped all the same still leaves the
   slot possible there;
+- a rack unlike the model (another lead-in, a tighter hole) gives heights that fit no slot
+  position: beside the lead-in model the search keeps a null model in which heights say
+  nothing (each uniform over the height grid), prior weight ``NULL_PRIOR``, and averages the
+  two by their evidence, so heights that the model cannot explain lose their say
+  (``height_model_weight``);
 - the next point is the grid point with the most posterior probability within ``c`` of it
-  (the posterior over ``s`` convolved with the disc of radius ``c``), inside the search box;
-  none once less than ``min_probability`` of the prior's mass in the box lies farther than
-  ``c`` from every failed point (the box is searched: the lattices' "left its bounds"), or
-  ``max_points`` were handed out.
+  (the posterior over ``s`` convolved with the disc of radius ``c``), inside the search box
+  and never within ``c / 2`` of a failed point;
+- once less than ``REFINE_BELOW`` of the prior's mass in the box lies farther than ``c`` from
+  every failed point, the likely part of the box is searched at that ``c``: a slot that takes
+  less than the model says (a rack tighter than its constants) may lie between the failed
+  points, so the search goes on with ``c`` halved (the height model kept), down to ``c / 4``;
+  it is exhausted once less than ``min_probability`` of that mass is open at ``c / 4`` (the
+  lattices' "left its bounds"), or when ``max_points`` were handed out.
 
 It reads only the robot's own observations: the points it descended at and the TCP height at
 which each stopped. The model's constants are the cell's: ``c`` and ``w`` from the capture
 bench for the stop in use (``docs/benchmarks.md``), the height tolerance from the rack's
 drawing (the reference scenario's error model, DESIGN.md 5). A wrong ``c`` or ``w`` makes the
-rings wrong; the outlier term then leaves the crossing off of each point, as a lattice would.
+rings wrong: the null model and the halved ``c`` soften that, but do not undo it. On the
+lead-in model (``bench/search_model.py``, 30 seeded slots): the tight rack (``c`` 0.5 mm,
+``w`` 0.55 mm) with its own constants 30 of 30 found in 4.53 descents, the hexagonal lattice
+at ``sqrt(3) c`` 28 of 30 in 8.07; with the reference's constants 15 of 30, as the 1.25 mm
+lattice tuned to the reference (16 of 30).
 
 numpy only; no rclpy.
 """
@@ -60,6 +73,10 @@ TARGET_SPAN = 4.0               # the centre grid's half-width in target_std (pl
 DEFAULT_MISS_FLOOR = 0.02       # a descent within c may still stop (the capture is not sharp)
 DEFAULT_OUTLIER = 0.05          # a stop's height may fit no model height
 DEFAULT_MIN_PROBABILITY = 0.001
+REFINEMENTS = 2                 # halvings of the capture radius before the search gives up
+# the prior chance that the stop heights say nothing of the slot (a rack unlike the model)
+NULL_PRIOR = 0.2
+REFINE_BELOW = 0.05             # halve it once less of the prior's mass than this is open
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,19 +155,24 @@ class StopHeightSearch:
         self._gx, self._gy = gx, gy
         nh = int(math.ceil(H_SPAN * m.rack_height_std / m.h_step))
         self._h = float(flat_top_z) + m.h_step * np.arange(-nh, nh + 1)
-        self._log_prior_h = -0.5 * ((self._h - flat_top_z) / m.rack_height_std) ** 2
+        log_prior_h = -0.5 * ((self._h - flat_top_z) / m.rack_height_std) ** 2
+        # normalised over the grid: the models' evidences below are compared as they are
+        self._log_prior_h = log_prior_h - np.log(np.exp(log_prior_h).sum())
+        self._heights = 0                                # stops with a height
         d2 = (gx - self._r[0]) ** 2 + (gy - self._r[1]) ** 2
         self._log_prior_s = -0.5 * d2 / m.target_std ** 2
+        # The capture radius the misses are read with: the model's, halved when the box is
+        # searched at it (REFINEMENTS times at most).
+        self._capture = m.capture_radius
+        self._refinements = 0
         self._log_miss = np.zeros_like(d2)               # sum of log P(stopped | s)
         self._open = np.ones(d2.shape, dtype=bool)       # farther than c from every failure
+        self._near = np.zeros(d2.shape, dtype=bool)      # within c / 2 of a failure
         # sum of log P(z | s, h); float32: exp and log over it are several times faster, and
         # its terms (a few units each, one per stop) lose nothing that matters
         self._log_height = np.zeros((self._h.size,) + d2.shape, dtype=np.float32)
         self._h32 = self._h.astype(np.float32)
-        radius = int(math.ceil(m.capture_radius / m.grid_step)) + 1
-        k = np.arange(-radius, radius + 1) * m.grid_step
-        kx, ky = np.meshgrid(k, k)
-        self._kernel = self._p_in(np.hypot(kx, ky))
+        self._kernel = self._capture_kernel()
         self._handed_out = []
         self._stops = []
         self._pending = []
@@ -198,8 +220,7 @@ class StopHeightSearch:
             raise ValueError(f'grip_z must be a finite number or None, got {grip_z!r}')
         m = self.model
         d = np.hypot(self._gx - p[0], self._gy - p[1])
-        self._log_miss += np.log(np.maximum(1.0 - self._p_in(d), 1e-300))
-        self._open &= d >= m.capture_radius
+        self._add_miss(d)
         if grip_z is not None:
             # z - (h - depth), in units of the noise
             u = (np.float32(grip_z) - self._h32)[:, None, None] + \
@@ -209,6 +230,7 @@ class StopHeightSearch:
             gauss *= np.float32((1.0 - m.outlier) / (math.sqrt(2.0 * math.pi) * m.height_noise))
             gauss += np.float32(m.outlier / (2.0 * H_SPAN * m.rack_height_std))
             self._log_height += np.log(gauss)
+            self._heights += 1
         self._stops.append((p, None if grip_z is None else float(grip_z)))
         self._pending = [q for q in self._pending
                          if math.hypot(q[0] - p[0], q[1] - p[1]) >= m.grid_step]
@@ -220,21 +242,26 @@ class StopHeightSearch:
         if self._max_points and len(self._handed_out) >= self._max_points:
             self._exhausted = True
             return None
+        while self._refinements < REFINEMENTS and self.unexplored() < REFINE_BELOW:
+            self._refine()
         if self.unexplored() < self.model.min_probability:
             self._exhausted = True
             return None
         q = self.capture_probability()
-        # A point handed out whose descent is not reported yet is not handed out again.
+        # Never again at a failed point: a descent within c / 2 of one would mostly repeat it
+        # (the disc round a failed point holds the posterior's leftovers, which the soft edge
+        # of the capture can make the largest sum). Nor at a point handed out whose descent is
+        # not reported yet.
+        q = np.where(self._near, 0.0, q)
         for x, y in self._pending:
-            q = np.where(np.hypot(self._gx - x, self._gy - y) < self.model.capture_radius,
-                         0.0, q)
+            q = np.where(np.hypot(self._gx - x, self._gy - y) < self._capture, 0.0, q)
         best = int(np.argmax(q))
         row, col = np.unravel_index(best, q.shape)
         x, y = float(self._x[col]), float(self._y[row])
         distance = math.hypot(x - self._r[0], y - self._r[1])
         point = SearchPoint(x=x, y=y, e_x=int(self._ix[col]), e_y=int(self._iy[row]),
                             envelope=int(math.ceil(distance / self.model.capture_radius
-                                                   - 1e-9)))
+                                                   - 1e-9)), level=self._refinements)
         self._handed_out.append(point)
         self._pending.append((x, y))
         return point
@@ -247,13 +274,33 @@ class StopHeightSearch:
 
     def posterior(self):
         """Return ``(x, y, P)``: the grid's axes (m) and the slot centre's posterior on it."""
+        m = self.model
         log_h = self._log_height + self._log_prior_h.astype(np.float32)[:, None, None]
         top = log_h.max(axis=0)
         log_h -= top[None, :, :]
-        log_s = self._log_prior_s + self._log_miss + top + np.log(
-            np.exp(log_h).sum(axis=0, dtype=np.float64))
-        p = np.exp(log_s - log_s.max())
+        base = self._log_prior_s - _log_sum(self._log_prior_s) + self._log_miss
+        # The lead-in model's joint, and the null model's: heights that say nothing (each
+        # uniform over the height grid's span), as when the rack is not the model's.
+        with_heights = base + top + np.log(np.exp(log_h).sum(axis=0, dtype=np.float64))
+        without = base + self._heights * math.log(1.0 / (2.0 * H_SPAN * m.rack_height_std))
+        # Bayesian model averaging: each model weighted by its prior and its evidence.
+        terms = (math.log(1.0 - NULL_PRIOR) + with_heights, math.log(NULL_PRIOR) + without)
+        top_s = max(t.max() for t in terms)
+        p = sum(np.exp(t - top_s) for t in terms)
         return self._x, self._y, p / p.sum()
+
+    def height_model_weight(self):
+        """Return the posterior weight of the lead-in model against heights saying nothing."""
+        m = self.model
+        log_h = self._log_height + self._log_prior_h.astype(np.float32)[:, None, None]
+        top = log_h.max(axis=0)
+        base = self._log_prior_s - _log_sum(self._log_prior_s) + self._log_miss
+        with_heights = _log_sum(base + top + np.log(
+            np.exp(log_h - top[None, :, :]).sum(axis=0, dtype=np.float64)))
+        without = _log_sum(base) + self._heights * math.log(
+            1.0 / (2.0 * H_SPAN * m.rack_height_std))
+        a, b = math.log(1.0 - NULL_PRIOR) + with_heights, math.log(NULL_PRIOR) + without
+        return 1.0 / (1.0 + math.exp(min(700.0, b - a)))
 
     def unexplored(self):
         """Return the share of the prior's mass in the box farther than ``c`` from every
@@ -271,8 +318,41 @@ class StopHeightSearch:
         return cv2.filter2D(p.astype(np.float64), -1, self._kernel,
                             borderType=cv2.BORDER_CONSTANT)
 
+    @property
+    def capture_radius(self):
+        """Return the capture radius the misses are read with now (m)."""
+        return self._capture
+
     def _p_in(self, d):
         """Return the model's chance that a descent ``d`` off the centre goes in."""
         m = self.model
-        z = np.clip((m.capture_radius - d) / m.grid_step, -50.0, 50.0)
+        z = np.clip((self._capture - d) / m.grid_step, -50.0, 50.0)
         return (1.0 - m.miss_floor) / (1.0 + np.exp(-z))
+
+    def _capture_kernel(self):
+        radius = int(math.ceil(self._capture / self.model.grid_step)) + 1
+        k = np.arange(-radius, radius + 1) * self.model.grid_step
+        kx, ky = np.meshgrid(k, k)
+        return self._p_in(np.hypot(kx, ky))
+
+    def _add_miss(self, d):
+        self._log_miss += np.log(np.maximum(1.0 - self._p_in(d), 1e-300))
+        self._open &= d >= self._capture
+        self._near |= d < self._capture / 2.0
+
+    def _refine(self):
+        """Read every miss again with the capture radius halved (module docstring)."""
+        self._capture /= 2.0
+        self._refinements += 1
+        self._log_miss[:] = 0.0
+        self._open[:] = True
+        self._near[:] = False
+        for p, _ in self._stops:
+            self._add_miss(np.hypot(self._gx - p[0], self._gy - p[1]))
+        self._kernel = self._capture_kernel()
+
+
+def _log_sum(a):
+    """Return ``log(sum(exp(a)))`` without overflow."""
+    top = float(np.max(a))
+    return top + math.log(float(np.exp(a - top).sum()))
