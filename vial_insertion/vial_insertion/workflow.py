@@ -723,11 +723,12 @@ class TrialConfig:
     camera_rpy: tuple = (0.0, 0.0, 0.0)
     search_spacing: float = PAPER_SPACING
     search_strategy: str = 'envelope'
-    search_capture_radius: float = 0.001
-    search_lead_in: float = 0.0008
-    search_target_std: float = 0.001
-    search_rack_height_std: float = 0.001
-    search_height_noise: float = 0.0001
+    # the stop_height model's own defaults (orchestrator.yaml says where each comes from)
+    search_capture_radius: float = stop_height_search.StopHeightModel.capture_radius
+    search_lead_in: float = stop_height_search.StopHeightModel.lead_in
+    search_target_std: float = stop_height_search.StopHeightModel.target_std
+    search_rack_height_std: float = stop_height_search.StopHeightModel.rack_height_std
+    search_height_noise: float = stop_height_search.StopHeightModel.height_noise
     search_use_planner: bool = False
     learn_aim_offset: bool = False
     max_attempts: int = 25
