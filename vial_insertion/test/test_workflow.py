@@ -45,7 +45,8 @@ class FakeCell:
                  with_truth=True, with_width=True, vial_at_pickup=True, detect_fail=False,
                  no_target=False, refine_fail=False, detect_timeout=False, drop_on_move=None,
                  cancel_on_move=None, cancel_on_phase=None, fault_on_descent=None,
-                 no_monitor=False, overshoot=0.0, tips_in=False, tactile_calibrated=True):
+                 no_monitor=False, overshoot=0.0, tips_in=False, tactile_calibrated=True,
+                 stop_at_rest_on=None):
         self.config = config
         # A vial let go on the rim tips into the slot it overhangs (a pushed, released vial).
         self.tips_in = tips_in
@@ -73,6 +74,9 @@ class FakeCell:
         self.cancel_on_phase = cancel_on_phase
         self.fault_on_descent, self.no_monitor, self.overshoot = \
             fault_on_descent, no_monitor, overshoot
+        # The guarded move of this count that the monitors stop as it comes to rest: its
+        # goal reached, both monitors fire and disarm (a contact on its last millimetre).
+        self.stop_at_rest_on = stop_at_rest_on
         # State.
         self.t = 0.0
         self.T = workflow.pose_matrix((-0.30, 0.0, 0.40), workflow.quaternion_matrix(
@@ -201,6 +205,12 @@ class FakeCell:
         if b_goal >= height:
             if guarded and self.overshoot:
                 goal = goal - (0.0, 0.0, self.overshoot)
+            if guarded and self.stop_at_rest_on == self.descents:
+                self.tactile_ev = workflow.StopEvent(workflow.EVENT_TACTILE, 'digit_tracker',
+                                                     0.0, 'slip at rest')
+                self.force_ev = workflow.StopEvent(workflow.EVENT_FORCE, 'force_monitor',
+                                                   10.0, 'contact at rest')
+                self.force_armed = self.tactile_armed = False
             return self._end(record, MOVE_OK, goal, speed, acceleration)
         contact_z = height + self.v_h - self.slide
         if guarded:
@@ -657,6 +667,26 @@ def test_a_slow_approach_with_a_depth_speeds_up_again_below_the_rim(modality):
     stops = [i for i, m in enumerate(cell.moves) if m['error'] == MOVE_STOPPED]
     assert len(stops) == 2 and all(cell.moves[i]['speed'] == 0.005 for i in stops)
     assert not any(cell.moves[i + 1]['guarded'] for i in stops)
+
+
+@pytest.mark.parametrize('modality', ['tactile', 'force'])
+def test_a_stop_as_a_descents_first_move_comes_to_rest_ends_the_descent_there(modality):
+    # Seen in the cell (a tactile trial of the gentle descent): the monitor stopped the arm
+    # on the frame after the first move of a descent had ended, disarmed, and the next move
+    # was refused for want of an armed monitor, which ended the trial in an error. It is a
+    # stop where the arm is: assessed as one (on the rim, 3 mm above r_z), and the search
+    # goes on.
+    config = dataclasses.replace(SLOW, slow_approach_depth=0.003)
+    cell = FakeCell(detection_error=(0.003, 0.0), stop_at_rest_on=1)
+    outcome = run(cell, modality, config)
+    # The paper's envelope at 2.5 mm reaches the slot at its 4th point, the DIGIT modalities'
+    # 1.25 mm one at its 12th, as without the stop at rest.
+    assert outcome.success and outcome.attempts == {'force': 4, 'tactile': 12}[modality], \
+        outcome.message
+    refused = [m for m in cell.moves if m['error'] == MOVE_NO_MONITOR]
+    assert len(refused) == 1
+    assessed = [m for phase, _, m in cell.feedbacks if phase == 'assess']
+    assert 'on the rim' in assessed[0] and 'stopped' in assessed[0], assessed
 
 
 def test_a_slow_approach_meets_the_rim_at_the_slow_speed_and_searches_as_before():

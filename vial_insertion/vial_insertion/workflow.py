@@ -1180,7 +1180,7 @@ class InsertContext:
         return pose_matrix((x, y, z), self.config.grasp_rotation)
 
     def move(self, target, speed, acceleration, what, guarded=False, allow_early=False,
-             force_mode_force=0.0):
+             force_mode_force=0.0, allow_no_monitor=False):
         """Send one linear move and check what it left behind.
 
         Refuses a target below the safety height (before sending); disarms every monitor
@@ -1204,6 +1204,8 @@ class InsertContext:
             outcome = self.port.move(target, speed, acceleration, guarded)
         if outcome.error == MOVE_CANCELED:
             self.abort(FAILURE_CANCELED, f'cancelled while moving {what}')
+        if outcome.error == MOVE_NO_MONITOR and allow_no_monitor:
+            return outcome
         if outcome.error in (MOVE_UNREACHABLE, MOVE_NO_MONITOR) or \
                 (outcome.error != MOVE_OK and not allow_early):
             name = MOVE_ERROR_NAMES.get(outcome.error, str(outcome.error))
@@ -1274,10 +1276,21 @@ class InsertContext:
         self.check()
         self.attempts += 1
         self.descent_points.append(point)
-        for z, speed, what in self._descent_legs(guarded, force_mode_force):
+        for leg, (z, speed, what) in enumerate(self._descent_legs(guarded, force_mode_force)):
             outcome = self.move(self.pose(xy[0], xy[1], z), speed, acceleration,
                                 f'{what} (attempt {self.attempts})', guarded=guarded,
-                                allow_early=True, force_mode_force=force_mode_force)
+                                allow_early=True, force_mode_force=force_mode_force,
+                                allow_no_monitor=leg > 0)
+            if outcome.error == MOVE_NO_MONITOR:
+                # The monitors were armed through every leg: one that is not any more stopped
+                # the arm (and disarmed) as the previous leg came to rest, met on its last
+                # millimetre (seen in the cell: a slip seen on the frame after that leg
+                # ended, the next leg refused). That is a stop where the arm is: assessed as
+                # one, the events read as after any stop.
+                outcome = MoveOutcome(
+                    MOVE_STOPPED, outcome.final_pose,
+                    f'stopped at the end of the previous move: {outcome.message}')
+                break
             if outcome.error != MOVE_OK:
                 break
             # A force-mode move's sideways give carries on into the next one.
