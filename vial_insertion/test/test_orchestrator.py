@@ -132,8 +132,8 @@ def check_against_truth(result, truth):
     assert 0.0 <= result.peak_contact_force <= truth.peak_contact_force + 1e-9
 
 
-def run_and_check(cell, modality, max_attempts=MAX_ATTEMPTS):
-    cell.reset(SEED)
+def run_and_check(cell, modality, max_attempts=MAX_ATTEMPTS, seed=SEED):
+    cell.reset(seed)
     count = len(cell.published(0))
     phases = []
     handle = cell.send(modality, max_attempts, feedback=lambda f: phases.append(
@@ -141,7 +141,7 @@ def run_and_check(cell, modality, max_attempts=MAX_ATTEMPTS):
     assert handle.accepted
     answer = cell.result_of(handle)
     result = answer.result.result
-    assert result.modality == modality and result.seed == SEED
+    assert result.modality == modality and result.seed == seed
     assert answer.result.success == result.success
     ended = _seconds(result.header.stamp)
     check_against_truth(result, cell.fresh_truth(ended + 0.5))
@@ -244,6 +244,13 @@ def set_bool(ros_client, node, name, flag):
     from rcl_interfaces.msg import ParameterType, ParameterValue
     _set(ros_client, node, name,
          ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=bool(flag)))
+
+
+def set_string(ros_client, node, name, text):
+    """Set the string parameter ``name`` of ``node`` live, asserting that it was taken."""
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+    _set(ros_client, node, name,
+         ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(text)))
 
 
 def _set(ros_client, node, name, value):

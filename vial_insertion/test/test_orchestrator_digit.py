@@ -14,7 +14,7 @@ from vial_msgs.srv import TriggerInsertion
 
 from vial_insertion.system import System
 
-from test_orchestrator import Cell, run_and_check
+from test_orchestrator import Cell, run_and_check, set_double, set_string
 
 pytestmark = pytest.mark.ros
 
@@ -98,3 +98,34 @@ def test_tactile_and_force_tactile_trials_are_judged_as_the_truth_says(
     for modality in ('tactile', 'force_tactile'):
         assert f'[{modality}] approach (attempts 0): in-hand correction: the vial' in log, \
             log[-3000:]
+
+
+SEARCHED_SEED = 1000      # a scene whose first tactile descent misses the slot
+# The gentle tactile descent of docs/results.md: 3 mm/s from 2 mm above r_z to 2 mm below.
+GENTLE = (('motion.slow_approach_clearance', 0.002, 0.0),
+          ('motion.slow_approach_depth', 0.002, 0.0),
+          ('motion.slow_descent_speed', 0.003, 0.005))
+
+
+def test_a_tactile_trial_searches_by_its_stops_heights(digit_system, ros_client):
+    # Beyond the paper (search.strategy stop_height, set live, with the gentle descent): the
+    # scene's first descent stops on the lead-in; the search reads where and how high each
+    # failed descent stopped, and the vial goes in. Known answer of this scene (held time:
+    # every run the same): 5 descents. The paper's envelope at tactile.search_spacing takes 3
+    # here (bench/trial_cpu.py --seeds 1000 with these settings, 2026-12-24): the reference's
+    # hand-eye bias lies where the envelope's first ring looks first (docs/results.md, "A
+    # gentle tactile descent").
+    cell = Cell(ros_client)
+    try:
+        for name, value, _ in GENTLE:
+            set_double(ros_client, 'orchestrator', name, value)
+        set_string(ros_client, 'orchestrator', 'search.strategy', 'stop_height')
+        result, names = run_and_check(cell, 'tactile', seed=SEARCHED_SEED)
+    finally:
+        set_string(ros_client, 'orchestrator', 'search.strategy', 'envelope')
+        for name, _, default in reversed(GENTLE):
+            set_double(ros_client, 'orchestrator', name, default)
+    assert result.success, result.message
+    assert 'search' in names and result.attempts == 5
+    log = pathlib.Path(digit_system.log_path('orchestrator')).read_text()
+    assert 'on the rim at GRIP_z' in log
