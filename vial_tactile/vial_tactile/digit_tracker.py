@@ -467,8 +467,17 @@ class DigitTracker(Node):
                 self._stopping = True
         self._pub_contact.publish(contact)
         # After the contact: a client held on this frame reads it next.
-        for topic, armed in job_heartbeats:
-            self._heartbeat(topic, msg.header.stamp, armed)
+        if job_heartbeats:
+            with self._lock:
+                for topic, armed in job_heartbeats:
+                    # Not an armed one once the job no longer reads this topic: the other
+                    # sensor's frame, on its own thread, may have completed it (and released
+                    # every topic) since this frame decided, and a late armed heartbeat would
+                    # arm the bridge's gate again, holding simulated time on a tracker that
+                    # acknowledges nothing (seen under load: the bridge dropped it 2 s later).
+                    if armed and not self._job_reads(topic):
+                        continue
+                    self._heartbeat(topic, msg.header.stamp, armed)
         if stop_reason is not None:
             self._stop_and_disarm(stop_reason, sensor, msg.header.stamp, stop_code,
                                   stop_value, stop_limit)
@@ -792,6 +801,12 @@ class DigitTracker(Node):
             sensor = self._sensors[name]
             self._heartbeat(sensor.topic,
                             sensor.last_stamp if sensor.last_stamp is not None else now, armed)
+
+    def _job_reads(self, topic):
+        """Whether the running job still acknowledges ``topic`` (under the lock)."""
+        job = self._job
+        return job is not None and not job.done.is_set() and any(
+            self._sensors[name].topic == topic for name in job.acknowledging)
 
     def _job_heartbeats(self, sensor, stamp):
         """The heartbeats this frame owes the running job (under the lock): an armed one for
