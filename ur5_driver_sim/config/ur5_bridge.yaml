@@ -15,9 +15,7 @@ ur5_bridge:
     truth_rate: 25.0             # /sim/truth [Hz of simulated time]
     digit_rate: 60.0             # each DIGIT [Hz of simulated time] with DIGIT fingertips; 0 = off
     lockstep: true               # hold simulated time until armed monitors caught up
-    lockstep_timeout: 10.0       # [s wall] an armed monitor silent this long stops the arm; the
-                                 # cell is held meanwhile (nothing moves): 2 s was passed by a
-                                 # tracker starved on a host running five graphs at once
+    lockstep_timeout: 2.0        # [s wall] an armed monitor silent this long stops the arm
     max_tool_speed: 1.0          # [m/s] UR5 CB3 spec, tool speed
     max_tool_acceleration: 2.5   # [m/s^2] our cap for an unhurried lab cell
     stop_deceleration: 2.0       # [m/s^2] /ur5/stop and cancel, like stopl(a)

@@ -174,10 +174,7 @@ class Ur5Bridge(Node):
         declare('digit_rate', 60.0, 'DIGIT frame rate [Hz of simulated time] of each sensor, '
                 'when the scenario fits DIGIT fingertips; 0 = off')
         declare('lockstep', True, 'hold simulated time until armed monitors have caught up')
-        # 10 s: while it waits the cell is held and nothing moves, so a longer wait costs only
-        # wall time; a tracker starved on a host running five graphs at once passed 2 s
-        # (out/gentle/hard_tight_clearance_sh, 2026-12-24), which failed a trial of the host.
-        declare('lockstep_timeout', 10.0, 'an armed monitor silent this long [s wall] stops '
+        declare('lockstep_timeout', 2.0, 'an armed monitor silent this long [s wall] stops '
                 'the arm and is dropped')
         declare('guard_wait', 3.0, 'a guarded move waits this long [s wall] for an armed '
                 'monitor before it is refused')

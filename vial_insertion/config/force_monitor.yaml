@@ -7,8 +7,8 @@ force_monitor:
     compare: fifo_mean           # fifo_mean (the paper); beyond it: sample (each raw sample) or
                                  # cusum (Page's CUSUM per axis and sign, force_logic)
     silence_timeout: 0.1         # [s of sample time] 12 missed samples at 125 Hz: silent sensor
-    wall_silence_timeout: 12.0   # [s wall] no sample this long: dead bridge (its /clock stops too);
-                                 # above the bridge's 10 s lockstep_timeout (another monitor's hold)
+    wall_silence_timeout: 3.0    # [s wall] no sample this long: dead bridge (its /clock stops too);
+                                 # above the bridge's 2 s lockstep_timeout (another monitor's hold)
     min_static_norm: 5.0         # [N] smallest |static| arming accepts (20 % of it >= 1 N)
     cusum_drift: 0.5             # [noise std] cusum: allowance a sample (half the step found fastest)
     cusum_limit: 18.0            # [noise std] cusum: decision limit (about 155 h armed per false alarm)

@@ -126,10 +126,10 @@ PARAMETERS = {
                 f'{", ".join(COMPARE_MODES)} (fifo_mean is the paper)', None),
     'silence_timeout': (0.1, 'longest gap between wrench samples [s of sample time] before '
                         'the sensor counts as silent', (0.0, 10.0)),
-    # 12 s: above the bridge's 10 s lockstep_timeout, for which another armed monitor (the
+    # 3 s: above the bridge's 2 s lockstep_timeout, for which another armed monitor (the
     # tactile tracker in force_tactile) may legitimately hold simulated time, and with it this
     # stream; a dead bridge is still caught, and it does not move the arm.
-    'wall_silence_timeout': (12.0, 'longest gap between wrench samples [s wall]; catches a '
+    'wall_silence_timeout': (3.0, 'longest gap between wrench samples [s wall]; catches a '
                              'dead bridge, which also stops /clock', (0.0, 60.0)),
     'min_static_norm': (5.0, 'smallest |static| [N] that arming accepts; below it a relative '
                         'rule sinks into the noise (not used by compare=cusum)', (0.0, 1000.0)),

@@ -18,8 +18,8 @@ digit_tracker:
     silence_timeout: 0.1         # [s of node clock] no frame this long = SENSOR_SILENT
     backlog_grace: 0.05          # [s wall] a frame arrived this recently: not silent, whatever the
                                  # node clock says (it can run ahead of frames still in flight)
-    wall_silence_timeout: 12.0   # [s wall] the same when /clock stops too; 0 = off; above the
-                                 # bridge's 10 s lockstep_timeout (another monitor's hold)
+    wall_silence_timeout: 3.0    # [s wall] the same when /clock stops too; 0 = off; above the
+                                 # bridge's 2 s lockstep_timeout (another monitor's hold)
     service_timeout: 5.0         # [s wall] longest wait of a service for its frames
     stop_timeout: 2.0            # [s wall] longest wait for /ur5/stop to answer
     calibration_file: ~/.ros/vial_tactile/digit_calibration.yaml   # loaded at start if present

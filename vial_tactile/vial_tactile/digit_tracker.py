@@ -186,10 +186,10 @@ PARAMETERS = {
     'backlog_grace': (
         0.05, 'a sensor whose last frame arrived this recently [s wall] is not silent, '
         'whatever the node clock says; 0 = off', (0.0, 1.0)),
-    # 12 s: above the bridge's 10 s lockstep_timeout, for which another armed monitor (the
+    # 3 s: above the bridge's 2 s lockstep_timeout, for which another armed monitor (the
     # force monitor in force_tactile) may legitimately hold simulated time and the frames.
     'wall_silence_timeout': (
-        12.0, 'the same in wall time, for a /clock that stops too [s wall]; 0 = off',
+        3.0, 'the same in wall time, for a /clock that stops too [s wall]; 0 = off',
         (0.0, 60.0)),
     'service_timeout': (
         5.0, 'longest wait of a service for the frames it needs [s wall]', (0.01, 300.0)),
