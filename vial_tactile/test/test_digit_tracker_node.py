@@ -759,6 +759,11 @@ def test_a_capture_is_acknowledged_in_lockstep_and_released_on_its_last_frame(
     start = len(harness.beats.snapshot())
     reply = harness.call('capture_reference')
     assert not reply.success and 'not enough frames' in reply.message, reply.message
+    # The release goes out before the answer, but on another topic: it may arrive after it
+    # (seen once in a fresh clone's make test), as the captures above wait for it.
+    deadline = time.monotonic() + 10.0
+    while harness.cell.gate.is_armed('digit_tracker') and time.monotonic() < deadline:
+        time.sleep(0.01)
     assert not harness.cell.gate.is_armed('digit_tracker'), harness.cell.gate.armed
     for topic in TOPICS.values():
         beats = _capture_beats(harness, start, topic)
