@@ -729,6 +729,10 @@ def test_the_stop_height_search_reads_each_stop_and_finds_the_slot(modality):
     assert all(np.all(np.abs(p - r) < np.asarray(cell.bounds) / 2) for p in points)
     searched = [m for phase, _, m in cell.feedbacks if phase == 'search']
     assert len(searched) == len(points) - 1 and all('next point' in m for m in searched)
+    # Its points, not a lattice's: the same cell under the configured lattice goes elsewhere.
+    lattice = run(FakeCell(detection_error=(0.0025, 0.0)), modality, CONFIG)
+    assert lattice.success
+    assert not np.allclose(points[1], lattice.descent_points[1]), (points, lattice)
 
 
 def test_the_stop_height_search_is_refused_with_the_planner_or_a_bad_model():
