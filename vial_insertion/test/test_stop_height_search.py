@@ -22,7 +22,8 @@ def test_the_lead_in_model_stops_lower_the_nearer_the_slot():
 @pytest.mark.parametrize('field, value', [
     ('capture_radius', 0.0), ('capture_radius', float('nan')), ('lead_in', -0.001),
     ('target_std', -1.0), ('rack_height_std', 0.0), ('height_noise', 0.0),
-    ('grid_step', 0.0008), ('outlier', 1.0), ('miss_floor', -0.1), ('capture_radius', 'one'),
+    ('capture_radius', 0.00015), ('outlier', 1.0), ('miss_floor', -0.1), ('capture_radius', 'one'),
+    ('capture_radius', True), ('target_std', 0.1), ('rack_height_std', 1.0),
 ])
 def test_a_bad_model_constant_is_refused_naming_it(field, value):
     with pytest.raises(ValueError, match=field):

@@ -739,9 +739,12 @@ def test_the_stop_height_search_is_refused_with_the_planner_or_a_bad_model():
     with pytest.raises(ValueError, match='use_planner'):
         workflow.TrialConfig.from_mapping({'search': {'strategy': 'stop_height',
                                                       'use_planner': True}})
-    with pytest.raises(ValueError, match='grid_step|capture_radius'):
+    with pytest.raises(ValueError, match=r'search\.capture_radius .* twice the grid step'):
         workflow.TrialConfig.from_mapping({'search': {'strategy': 'stop_height',
                                                       'capture_radius': 0.0001}})
+    with pytest.raises(ValueError, match=r'search\.rack_height_std must be at most'):
+        workflow.TrialConfig.from_mapping({'search': {'strategy': 'stop_height',
+                                                      'rack_height_std': 1.0}})
     with pytest.raises(ValueError, match='compliant.search_strategy'):
         workflow.TrialConfig.from_mapping({'compliant': {'search_strategy': 'stop_height'}})
 

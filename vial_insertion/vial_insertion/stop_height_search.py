@@ -73,6 +73,7 @@ TARGET_SPAN = 4.0               # the centre grid's half-width in target_std (pl
 DEFAULT_MISS_FLOOR = 0.02       # a descent within c may still stop (the capture is not sharp)
 DEFAULT_OUTLIER = 0.05          # a stop's height may fit no model height
 DEFAULT_MIN_PROBABILITY = 0.001
+MAX_SCALE = 0.005               # [m] the largest capture radius, aim or rack-height error
 REFINEMENTS = 2                 # halvings of the capture radius before the search gives up
 # the prior chance that the stop heights say nothing of the slot (a rack unlike the model)
 NULL_PRIOR = 0.2
@@ -99,8 +100,15 @@ class StopHeightModel:
         for name in ('capture_radius', 'target_std', 'rack_height_std', 'height_noise',
                      'grid_step', 'h_step'):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and
+                                               math.isfinite(value) and value > 0.0):
                 raise ValueError(f'{name} must be a positive number (m), got {value!r}')
+        # The grids grow with these (a centimetre of either is a grid of hundreds of
+        # megabytes): an error that large is no search within a rack's pitch anyway.
+        for name in ('capture_radius', 'target_std', 'rack_height_std'):
+            if getattr(self, name) > MAX_SCALE:
+                raise ValueError(f'{name} must be at most {MAX_SCALE} m, got '
+                                 f'{getattr(self, name)!r}')
         if not (isinstance(self.lead_in, (int, float)) and math.isfinite(self.lead_in)
                 and self.lead_in >= 0.0):
             raise ValueError(f'lead_in must be a number >= 0 (m), got {self.lead_in!r}')
@@ -109,8 +117,8 @@ class StopHeightModel:
             if not (isinstance(value, (int, float)) and 0.0 <= value < 1.0):
                 raise ValueError(f'{name} must lie in [0, 1), got {value!r}')
         if self.grid_step > self.capture_radius / 2.0:
-            raise ValueError(f'grid_step ({self.grid_step}) must be at most half the capture '
-                             f'radius ({self.capture_radius})')
+            raise ValueError(f'capture_radius ({self.capture_radius}) must be at least twice '
+                             f'the grid step ({self.grid_step})')
 
     def depth(self, d):
         """Return how far below the flat top a vial ``d`` off the centre stops (m)."""

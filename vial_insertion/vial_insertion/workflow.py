@@ -845,7 +845,8 @@ class TrialConfig:
                 rack_height_std=self.search_rack_height_std,
                 height_noise=self.search_height_noise)
         except ValueError as e:
-            raise ValueError(f'search.capture_radius .. search.height_noise: {e}') from None
+            # Its messages begin with the field's name, the key's last part.
+            raise ValueError(f'search.{e}') from None
 
     def grip_z_for_clearance(self, clearance):
         """Return the TCP height that puts the vial's bottom ``clearance`` above ``r_z``."""
