@@ -11,7 +11,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import UInt32
 
 from vial_common.polled import ThreadedSubscription
-from vial_common.threaded_clock import take_clock_in_a_thread
+from vial_common.threaded_clock import on_clock_tick, take_clock_in_a_thread
 
 from two_nodes import two_nodes   # this folder's helper
 
@@ -121,6 +121,35 @@ def test_the_node_clock_follows_clock_read_by_its_own_thread(graph):
     assert abs(clock.now().nanoseconds * 1e-9 - time.time()) < 5.0
     sub_node.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, True)])
     publish_until(44)
+
+
+def test_a_tick_callback_runs_on_the_clock_thread_after_each_clock_is_applied(graph):
+    pub_node, sub_node = graph
+    with pytest.raises(RuntimeError, match='take_clock_in_a_thread'):
+        on_clock_tick(sub_node, lambda: None)
+    take_clock_in_a_thread(sub_node)
+    clock = sub_node.get_clock()
+    seen = []
+    on_clock_tick(sub_node, lambda: seen.append((clock.now().nanoseconds,
+                                                 threading.current_thread().name)))
+    publisher = pub_node.create_publisher(Clock, '/clock', 10)
+    wait_for(lambda: publisher.get_subscription_count() >= 1, 'never matched')
+    sent = []
+    for k in range(1, 200):
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = 7, k * 1000
+        publisher.publish(msg)
+        sent.append(7_000_000_000 + k * 1000)
+        time.sleep(0.002)
+        if len(seen) >= 20:
+            break
+    wait_for(lambda: len(seen) >= 20, f'{len(seen)} ticks of {len(sent)} /clock messages')
+    # Each call sees the node clock already at a time /clock sent (depth 1: some may be
+    # skipped, never reordered), on the clock's own thread, not the executor's.
+    times = [t for t, _ in seen]
+    assert set(times) <= set(sent) and times == sorted(times)
+    assert all(name != threading.main_thread().name for _, name in seen)
+    assert len({name for _, name in seen}) == 1
 
 
 def test_nothing_is_handed_over_before_start_and_what_came_is_kept(graph):

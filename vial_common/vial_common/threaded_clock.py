@@ -8,6 +8,13 @@ TimeSource take /clock with a ``vial_common.polled.ThreadedSubscription`` instea
 same topic, QoS (best effort, depth 1) and ``clock_callback``, so the node clock, its
 timers and ``use_sim_time`` changes at run time behave as before; only the thread differs.
 
+``on_clock_tick(node, callback)`` has the clock thread call ``callback()`` after each /clock
+message is applied: a periodic check in simulated time without a timer. An rcl timer on the
+ROS clock wakes the node's executor whenever /clock moves it on (rcl's time-jump callback
+triggers the timer's guard condition), so a 100 Hz silence check of ``digit_tracker`` cost
+its executor a round at every one of the 125 /clock messages a simulated second, about 14 %
+of a core (``bench/tracker_cpu.py``, docs/benchmarks.md "The tracker's own CPU").
+
 This swaps the class of the node's TimeSource for a subclass (rclpy 7.1 internals:
 ``Node._time_source``, ``TimeSource._clock_sub``, ``_subscribe_to_clock_topic``); another
 rclpy is refused with a RuntimeError naming what is missing.
@@ -31,9 +38,14 @@ class _ThreadedTimeSource(TimeSource):
                 # A node whose clock stopped cannot work in simulated time: it stops, saying
                 # why (vial_common.node_main.fail), rather than running on a frozen clock.
                 self._clock_sub = ThreadedSubscription(
-                    node, Clock, CLOCK_TOPIC, self.clock_callback, depth=1,
+                    node, Clock, CLOCK_TOPIC, self._on_clock, depth=1,
                     reliability=QoSReliabilityPolicy.BEST_EFFORT,
                     on_error=lambda e: fail(node, f'reading /clock: {e!r}'))
+
+    def _on_clock(self, msg):
+        self.clock_callback(msg)
+        for callback in self._tick_callbacks:
+            callback()
 
     def _drop_clock_subscription(self):
         if self._clock_sub is not None:
@@ -79,5 +91,27 @@ def take_clock_in_a_thread(node):
         node.destroy_subscription(source._clock_sub)
         source._clock_sub = None
     source.__class__ = _ThreadedTimeSource
+    source._tick_callbacks = []
     if source.ros_time_is_active:
         source._subscribe_to_clock_topic()
+
+
+def on_clock_tick(node, callback):
+    """Have ``node``'s clock thread call ``callback()`` after each /clock message it applies.
+
+    ``take_clock_in_a_thread(node)`` must have run. The callback runs on the clock thread
+    (outside every callback group: what it shares needs a lock) while simulated time is
+    active; it must be quick, as the next /clock waits for it (hand slow work to the
+    executor, e.g. through a guard condition). An exception it raises stops the node as a
+    failed /clock read does.
+
+    Raises:
+        RuntimeError: when the node's /clock is not taken by a thread (call
+            ``take_clock_in_a_thread`` first).
+
+    """
+    source = getattr(node, '_time_source', None)
+    if type(source) is not _ThreadedTimeSource:
+        raise RuntimeError('on_clock_tick needs the clock thread: call '
+                           'take_clock_in_a_thread(node) first')
+    source._tick_callbacks.append(callback)

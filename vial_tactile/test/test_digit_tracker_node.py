@@ -575,6 +575,54 @@ def test_tactile_stop_heartbeats_and_silence(nodes, harness, tmp_path, ros_clien
     harness.contact('right', since, lambda m: m.status == OK and m.in_contact)
 
 
+def test_both_sensors_silent_are_caught_by_the_clock_alone(
+        nodes, harness, tmp_path, ros_client):
+    """With no frame at all, only /clock goes on: the check in simulated time (run by the
+    clock thread, no timer) reports both sensors within the timeout and stops the arm, the
+    stop handed to the executor so that the clock does not wait for /ur5/stop."""
+    stop = FakeStop(ros_client.node, ReentrantCallbackGroup())
+    harness.start(nodes, tmp_path)
+    # The check runs on the clock chosen at start: a change of clock is refused, saying why.
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    client = ros_client.node.create_client(SetParameters, '/digit_tracker/set_parameters')
+    ros_client.wait_for_service(client)
+    (answer,) = ros_client.call(client, SetParameters.Request(parameters=[Parameter(
+        name='use_sim_time', value=ParameterValue(type=ParameterType.PARAMETER_BOOL,
+                                                  bool_value=False))])).results
+    assert not answer.successful and 'read at start' in answer.reason
+    reply = harness.call('capture_reference')
+    assert reply.success, reply.message
+    harness.settle(left=0.0, right=0.0)
+    reply = harness.call('set_neutral')
+    assert reply.success, reply.message
+    reply = harness.call('arm', data=True)
+    assert reply.success, reply.message
+    count = len(harness.beats.snapshot())
+    silent_from = harness.cell.set(left='silent', right='silent')
+    for sensor in SENSORS:
+        msg = harness.contacts.wait(
+            lambda m, s=sensor: m.sensor == s and m.status == TactileContact.STATUS_SENSOR_SILENT
+            and _seconds(m.header.stamp) > silent_from, what=f'{sensor} SENSOR_SILENT')
+        gap = _seconds(msg.header.stamp) - harness.cell.last_sent[sensor]
+        assert 0.08 <= gap <= 0.1 + 3 * TICK, (sensor, gap)
+    deadline = time.monotonic() + 10
+    while not stop.calls and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert len(stop.calls) == 1, 'silence of both sensors while armed did not stop the arm'
+    event = harness.events.wait(lambda e: e.reason == ContactEvent.REASON_SENSOR_SILENT,
+                                what='the silence stop event')
+    assert event.stop_sent and 'went silent' in event.message
+    assert 'left' in event.message and 'right' in event.message
+    harness.wait_beats(count, False)
+    # The clock ran on while the stop was answered, and no second stop followed.
+    harness.cell.run_for(0.3)
+    assert len(stop.calls) == 1 and len(harness.events.snapshot()) == 1
+    since = harness.cell.set(left=0.0, right=0.0)
+    for sensor in SENSORS:
+        harness.contact(sensor, since, lambda m: m.status == OK and m.in_contact)
+
+
 def test_a_vial_sliding_along_its_axis_stops_on_the_slip(nodes, harness, tmp_path, ros_client):
     """The band's top end moves up 8 px while its place across stays: a slip stop."""
     stop = FakeStop(ros_client.node, ReentrantCallbackGroup())

@@ -74,7 +74,10 @@ Silence
     A sensor that has published at least one frame is silent when no frame arrived for
     ``silence_timeout`` seconds of the node clock (simulated time with ``use_sim_time``,
     where ``/clock`` keeps running while a sensor is silent). It is checked on every frame
-    of the other sensors and by a timer every tenth of the timeout, and declared silent at
+    of the other sensors and every tenth of the timeout (with ``use_sim_time`` by the clock
+    thread at the first ``/clock`` of each tenth, not by a timer: a node-clock timer woke
+    the executor at every ``/clock`` message; so ``use_sim_time`` is read at start and a
+    change is refused), and declared silent at
     the second consecutive check that finds it within two timer periods of the timeout: the
     report comes at most ``silence_timeout`` after the last frame, and frames that arrived
     during a stall of this process but still wait to be handed over are not taken for
@@ -121,7 +124,7 @@ from vial_msgs.msg import ContactEvent, MonitorHeartbeat, TactileContact
 from vial_msgs.srv import CalibrateTactile
 from vial_common.node_main import fail, run_node
 from vial_common.polled import ThreadedSubscription
-from vial_common.threaded_clock import take_clock_in_a_thread
+from vial_common.threaded_clock import on_clock_tick, take_clock_in_a_thread
 
 from vial_tactile import calibration
 from vial_tactile.pipeline import (ContactTracker, FrameError, NoReferenceError,
@@ -329,7 +332,23 @@ class DigitTracker(Node):
             sensor.topic = sub.topic_name
             self._subs.append(sub)
         self._check_period = max(p['silence_timeout'] / 10.0, 0.001)
-        self.create_timer(self._check_period, self._on_silence_check, callback_group=checks)
+        self._use_sim_time = bool(self.get_parameter('use_sim_time').value)
+        if self._use_sim_time:
+            # In simulated time the check rides on the clock thread, at the first /clock of
+            # each check period, as the node-clock timer fired: that timer woke the executor
+            # at every /clock message (an rcl timer on the ROS clock is re-examined at each
+            # time jump), about 14 % of a core for nothing (bench/tracker_cpu.py). A stop it
+            # decides is handed to the executor, so the clock never waits for /ur5/stop.
+            self._check_period_ns = int(round(self._check_period * 1e9))
+            self._next_check_ns = None
+            self._silence_stop = None
+            self._silence_stop_request = self.create_guard_condition(
+                self._on_silence_stop, callback_group=checks)
+            on_clock_tick(self, self._on_clock_tick)
+            self.add_on_set_parameters_callback(self._refuse_clock_change)
+        else:
+            self.create_timer(self._check_period, self._on_silence_check,
+                              callback_group=checks)
         if p['wall_silence_timeout'] > 0.0:
             self.create_timer(min(p['wall_silence_timeout'] / 4.0, 0.25),
                               self._on_silence_check_wall, callback_group=checks,
@@ -679,6 +698,37 @@ class DigitTracker(Node):
             reason = self._report_silence(self._overdue(now), now)
         if reason is not None:
             self._stop_and_disarm(reason)
+
+    def _on_clock_tick(self):
+        """The silence check in simulated time, on the clock thread (see __init__)."""
+        now = self.get_clock().now()
+        now_ns = now.nanoseconds
+        due = self._next_check_ns
+        if due is not None and due - self._check_period_ns <= now_ns < due:
+            return          # not yet due (a clock that went back counts as due at once)
+        self._next_check_ns = (now_ns // self._check_period_ns + 1) * self._check_period_ns
+        with self._lock:
+            reason = self._report_silence(self._overdue(now), now)
+            if reason is not None:
+                self._silence_stop = reason
+        if reason is not None:
+            self._silence_stop_request.trigger()
+
+    def _on_silence_stop(self):
+        """Stop for the silence the clock thread saw (in the executor: it waits for /ur5/stop)."""
+        with self._lock:
+            reason, self._silence_stop = self._silence_stop, None
+        if reason is not None:
+            self._stop_and_disarm(reason)
+
+    def _refuse_clock_change(self, params):
+        from rcl_interfaces.msg import SetParametersResult
+        for param in params:
+            if param.name == 'use_sim_time' and bool(param.value) != self._use_sim_time:
+                return SetParametersResult(
+                    successful=False, reason='use_sim_time is read at start (the silence '
+                    'check runs on the clock it chose): restart the tracker to change it')
+        return SetParametersResult(successful=True)
 
     def _overdue(self, now, stamp=None):
         """Return (sensor, gap text) of the sensors to report silent now (under the lock).
