@@ -224,8 +224,14 @@ class ForceMonitor(Node):
                             callback_group=commands)
         self.create_service(Trigger, '/force_monitor/zero', self._on_zero,
                             callback_group=commands)
-        self.create_timer(SILENCE_CHECK_PERIOD, self._check_silence, callback_group=sensing,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # The silence check acts only while armed, so its timer runs only then (reset by the
+        # arming, cancelled by the first check that finds the monitor disarmed): at 50 Hz
+        # an executor round each, it cost the node about 3 % of a core through the stretches
+        # of a trial in which nothing was armed (py-spy, docs/benchmarks.md).
+        self._silence_timer = self.create_timer(
+            SILENCE_CHECK_PERIOD, self._check_silence, callback_group=sensing,
+            clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._silence_timer.cancel()
         logic = self._logic
         self.get_logger().info(
             f'watching {self._sub.topic_name}: {logic.buffer_seconds:g} s FIFO, '
@@ -294,6 +300,7 @@ class ForceMonitor(Node):
 
     def _check_silence_locked(self):
         if not self._logic.armed:
+            self._silence_timer.cancel()    # the next arming resets it
             return
         waited = time.monotonic() - self._last_wall
         if waited > BACKLOG_GRACE:
@@ -410,6 +417,7 @@ class ForceMonitor(Node):
         def zero_and_arm():
             estimate = self._logic.zero()
             self._logic.arm()
+            self._silence_timer.reset()
             # Tell the bridge at once: it accepts a guarded move only while a monitor is armed.
             self._heartbeat(self._last_stamp, armed=True)
             return estimate
