@@ -173,26 +173,33 @@ def set_parameter(cell, name, value):
 def test_a_frame_asked_for_while_held_is_rendered_at_the_held_time(cell, triggered):
     # Triggered or streaming: no frame falls due while time is held, so the one a reader asks
     # for (the rack detector asks either camera) is rendered at the held time.
-    images = []
+    images, poses = [], []
     subscription = cell.node.create_subscription(
         Image, '/camera/color/image_raw', lambda m: images.append(seconds_of(m.header.stamp)),
         QoSProfile(depth=2, reliability=QoSReliabilityPolicy.RELIABLE))
+    # Subscribed after the hold's one publish of the arm state: as a rack detector whose
+    # subscription matched late, it has no pose until the frame asked for brings one.
+    pose_subscription = cell.node.create_subscription(
+        PoseStamped, '/ur5/tcp_pose', lambda m: poses.append(seconds_of(m.header.stamp)),
+        RELIABLE)
     trigger = cell.node.create_client(Trigger, '/camera/trigger')
     assert set_parameter(cell, 'camera_trigger', triggered).successful
     try:
         time.sleep(0.5)                             # matched
-        assert images == []                         # held: nothing falls due
+        assert images == [] and poses == []         # held: nothing falls due
         held = now(cell)
         answer = cell._wait(trigger.call_async(Trigger.Request()), 10, '/camera/trigger')
         assert answer.success and f'time is held: a frame at t={held:.3f} s' in answer.message
         deadline = time.monotonic() + 10.0
-        while not images and time.monotonic() < deadline:
+        while not (images and poses) and time.monotonic() < deadline:
             time.sleep(0.01)
         assert images == [held]
+        assert poses == [held], 'the frame came without the arm state of its tick'
         assert now(cell) == held
     finally:
         assert set_parameter(cell, 'camera_trigger', True).successful
         cell.node.destroy_subscription(subscription)
+        cell.node.destroy_subscription(pose_subscription)
         cell.node.destroy_client(trigger)
 
 

@@ -431,6 +431,11 @@ class Ur5Bridge(Node):
                     # Streaming or triggered: no frame falls due while held, so the one asked
                     # for is rendered now (a streaming camera's readers ask too).
                     self._publish_camera(stamp_of(now))
+                    # With the arm state of its tick again: a reader whose subscription
+                    # matched after the hold's one publish would have no pose for the frame
+                    # (seen: a DIGIT graph's first trial right after start on a loaded host,
+                    # "detection_failed: no /ur5/tcp_pose received").
+                    self._publish_arm_state(stamp_of(now))
                     self._camera_requested = False      # rendered, or nobody to see it
                 if self._hold.expired():
                     self.get_logger().warning(
