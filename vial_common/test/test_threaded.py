@@ -96,6 +96,35 @@ def test_a_callback_that_raises_is_reported_and_ends_the_reader(graph):
         reader.destroy()
 
 
+def test_a_callback_failing_because_the_context_shut_down_is_the_shutdown_not_an_error(graph):
+    # A Ctrl-C shuts the context down from rclpy's signal handler while a message is being
+    # handed over; the callback's publish then fails. The reader ends without an error.
+    import rclpy
+    pub_node, sub_node = graph
+    publisher = pub_node.create_publisher(UInt32, '/threaded_test/shutdown', RELIABLE)
+    out = sub_node.create_publisher(UInt32, '/threaded_test/echo', RELIABLE)
+    errors, entered, shut = [], threading.Event(), threading.Event()
+
+    def on_message(msg):
+        entered.set()
+        shut.wait(10.0)
+        out.publish(msg)            # raises: the context is gone
+    reader = ThreadedSubscription(sub_node, UInt32, '/threaded_test/shutdown', on_message,
+                                  on_error=errors.append)
+    try:
+        wait_matched(publisher, reader)
+        publisher.publish(UInt32(data=1))
+        assert entered.wait(10.0), 'the message never reached the callback'
+        rclpy.shutdown(context=sub_node.context)
+        shut.set()
+        reader._thread.join(timeout=5.0)
+        assert not reader._thread.is_alive()
+        assert errors == []
+    finally:
+        shut.set()
+        reader.destroy()
+
+
 def test_the_node_clock_follows_clock_read_by_its_own_thread(graph):
     pub_node, sub_node = graph
     take_clock_in_a_thread(sub_node)

@@ -118,7 +118,8 @@ class ThreadedSubscription(PolledSubscription):
     that a node callback holding it may take pending messages itself (``take``) with the
     order of the stream kept.
     A callback that raises (or a wait that fails while the reader is open) is logged with
-    the topic and ``on_error(exception)`` is called (default: none), and the thread ends: a
+    the topic and ``on_error(exception)`` is called (default: none), and the thread ends
+    (quietly when the context was shut down meanwhile: that is the node's shutdown): a
     node that cannot go on reading its stream should say so (``vial_common.node_main.fail``),
     not read on half-broken.
     With ``autostart`` false nothing is handed over before ``start()`` (a node whose
@@ -195,7 +196,13 @@ class ThreadedSubscription(PolledSubscription):
             try:
                 self._callback(msg)
             except Exception as e:  # noqa: B902 - reported, then the reader stops
-                self._report(e)
+                # Unless the context went meanwhile: a Ctrl-C shuts it down from rclpy's
+                # signal handler while a message is handed over, and the callback's publish
+                # then fails ("publisher's context is invalid"). That is the shutdown, not a
+                # broken stream (digit_tracker exited 1 so after a clean SIGINT, seen in a
+                # fresh-clone make test; the next graph on the domain still saw it).
+                if not self._closed.is_set() and self._context.ok():
+                    self._report(e)
                 return False
         return True
 
