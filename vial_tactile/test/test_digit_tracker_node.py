@@ -605,7 +605,9 @@ def test_both_sensors_silent_are_caught_by_the_clock_alone(
             lambda m, s=sensor: m.sensor == s and m.status == TactileContact.STATUS_SENSOR_SILENT
             and _seconds(m.header.stamp) > silent_from, what=f'{sensor} SENSOR_SILENT')
         gap = _seconds(msg.header.stamp) - harness.cell.last_sent[sensor]
-        assert 0.08 <= gap <= 0.1 + 3 * TICK, (sensor, gap)
+        # The node counts from the last frame's arrival on its own clock, which may lag the
+        # frames' stamps by a tick or two under load (0.075 s seen in a fresh-clone run).
+        assert 0.08 - 2 * TICK <= gap <= 0.1 + 3 * TICK, (sensor, gap)
     deadline = time.monotonic() + 10
     while not stop.calls and time.monotonic() < deadline:
         time.sleep(0.01)
