@@ -11,7 +11,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import UInt32
 
 from vial_common.polled import ThreadedSubscription
-from vial_common.threaded_clock import on_clock_tick, take_clock_in_a_thread
+from vial_common.threaded_clock import on_clock_tick, PeriodSchedule, take_clock_in_a_thread
 
 from two_nodes import two_nodes   # this folder's helper
 
@@ -152,31 +152,51 @@ def test_the_node_clock_follows_clock_read_by_its_own_thread(graph):
     publish_until(44)
 
 
-def test_a_tick_callback_runs_on_the_clock_thread_after_each_clock_is_applied(graph):
+def test_a_period_is_due_at_the_first_reading_in_each_and_at_once_after_the_clock_went_back():
+    schedule = PeriodSchedule(0.010)
+    ms = 1_000_000
+    readings = [0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 33, 58, 59, 61]
+    due = [t for t in readings if schedule.due(t * ms)]
+    # As a 10 ms timer fires on a clock stepping 3 ms: once in each whole period it enters,
+    # and once only after a jump over several periods (no burst).
+    assert due == [0, 12, 21, 30, 58, 61]
+    assert schedule.due(5 * ms)             # back: a restarted simulation checks at once
+    assert not schedule.due(6 * ms)
+    for bad in (0.0, -0.01, float('nan'), float('inf'), True, '0.01'):
+        with pytest.raises(ValueError, match='period'):
+            PeriodSchedule(bad)
+
+
+def test_a_tick_callback_runs_on_the_clock_thread_once_a_period(graph):
     pub_node, sub_node = graph
     with pytest.raises(RuntimeError, match='take_clock_in_a_thread'):
-        on_clock_tick(sub_node, lambda: None)
+        on_clock_tick(sub_node, lambda: None, 0.01)
     take_clock_in_a_thread(sub_node)
+    with pytest.raises(ValueError, match='period'):
+        on_clock_tick(sub_node, lambda: None, 0.0)
     clock = sub_node.get_clock()
     seen = []
     on_clock_tick(sub_node, lambda: seen.append((clock.now().nanoseconds,
-                                                 threading.current_thread().name)))
+                                                 threading.current_thread().name)), 0.010)
     publisher = pub_node.create_publisher(Clock, '/clock', 10)
     wait_for(lambda: publisher.get_subscription_count() >= 1, 'never matched')
     sent = []
-    for k in range(1, 200):
-        msg = Clock()
-        msg.clock.sec, msg.clock.nanosec = 7, k * 1000
+    for k in range(1, 400):
+        msg = Clock()                           # 3 ms of simulated time a message
+        msg.clock.sec, msg.clock.nanosec = 7, k * 3_000_000
         publisher.publish(msg)
-        sent.append(7_000_000_000 + k * 1000)
+        sent.append(7_000_000_000 + k * 3_000_000)
         time.sleep(0.002)
         if len(seen) >= 20:
             break
     wait_for(lambda: len(seen) >= 20, f'{len(seen)} ticks of {len(sent)} /clock messages')
     # Each call sees the node clock already at a time /clock sent (depth 1: some may be
-    # skipped, never reordered), on the clock's own thread, not the executor's.
+    # skipped, never reordered), at most one a 10 ms period, on the clock's own thread.
     times = [t for t, _ in seen]
-    assert set(times) <= set(sent) and times == sorted(times)
+    assert set(times) <= set(sent)
+    periods = [t // 10_000_000 for t in times]
+    assert periods == sorted(set(periods)), times
+    assert len(seen) < len(sent) * 0.5, 'called at every /clock, not once a period'
     assert all(name != threading.main_thread().name for _, name in seen)
     assert len({name for _, name in seen}) == 1
 

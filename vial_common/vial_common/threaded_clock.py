@@ -8,17 +8,21 @@ TimeSource take /clock with a ``vial_common.polled.ThreadedSubscription`` instea
 same topic, QoS (best effort, depth 1) and ``clock_callback``, so the node clock, its
 timers and ``use_sim_time`` changes at run time behave as before; only the thread differs.
 
-``on_clock_tick(node, callback)`` has the clock thread call ``callback()`` after each /clock
-message is applied: a periodic check in simulated time without a timer. An rcl timer on the
-ROS clock wakes the node's executor whenever /clock moves it on (rcl's time-jump callback
-triggers the timer's guard condition), so a 100 Hz silence check of ``digit_tracker`` cost
-its executor a round at every one of the 125 /clock messages a simulated second, about 14 %
-of a core (``bench/tracker_cpu.py``, docs/benchmarks.md "The tracker's own CPU").
+``on_clock_tick(node, callback, period)`` has the clock thread call ``callback()`` at the
+first /clock message of each ``period`` of simulated time, once it is applied: a periodic
+check in simulated time without a timer. An rcl timer on the ROS clock wakes the node's
+executor whenever /clock moves it on (rcl's time-jump callback triggers the timer's guard
+condition), so a 100 Hz silence check of ``digit_tracker`` cost its executor a round at
+every one of the 125 /clock messages a simulated second, about 14 % of a core
+(``bench/tracker_cpu.py``, docs/benchmarks.md "Speed: checks that wake no executor").
+``PeriodSchedule`` is that schedule alone, without ROS.
 
 This swaps the class of the node's TimeSource for a subclass (rclpy 7.1 internals:
 ``Node._time_source``, ``TimeSource._clock_sub``, ``_subscribe_to_clock_topic``); another
 rclpy is refused with a RuntimeError naming what is missing.
 """
+
+import math
 
 from rclpy.qos import QoSReliabilityPolicy
 from rclpy.time_source import CLOCK_TOPIC, TimeSource
@@ -26,6 +30,29 @@ from rosgraph_msgs.msg import Clock
 
 from vial_common.node_main import fail
 from vial_common.polled import ThreadedSubscription
+
+
+class PeriodSchedule:
+    """When a check every ``period`` of a clock read in steps is due: at the first reading in
+    each whole period (``floor(t / period)`` moved on), as an rcl timer of that period fires
+    on a clock that jumps; at once after the clock went back (a restarted simulation)."""
+
+    def __init__(self, period):
+        """``period`` [s]: a finite number > 0; ValueError otherwise."""
+        if isinstance(period, bool) or not isinstance(period, (int, float)) or \
+                not math.isfinite(period) or period <= 0.0:
+            raise ValueError(f'period must be a finite number of seconds > 0, got {period!r}')
+        self._period_ns = max(1, int(round(period * 1e9)))
+        self._next_ns = None
+
+    def due(self, now_ns):
+        """Whether the check is due at clock reading ``now_ns`` [ns]; True starts the next
+        period."""
+        if self._next_ns is not None and \
+                self._next_ns - self._period_ns <= now_ns < self._next_ns:
+            return False
+        self._next_ns = (now_ns // self._period_ns + 1) * self._period_ns
+        return True
 
 
 class _ThreadedTimeSource(TimeSource):
@@ -44,8 +71,11 @@ class _ThreadedTimeSource(TimeSource):
 
     def _on_clock(self, msg):
         self.clock_callback(msg)
-        for callback in self._tick_callbacks:
-            callback()
+        if self._tick_callbacks:
+            now_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+            for schedule, callback in self._tick_callbacks:
+                if schedule.due(now_ns):
+                    callback()
 
     def _drop_clock_subscription(self):
         if self._clock_sub is not None:
@@ -96,8 +126,9 @@ def take_clock_in_a_thread(node):
         source._subscribe_to_clock_topic()
 
 
-def on_clock_tick(node, callback):
-    """Have ``node``'s clock thread call ``callback()`` after each /clock message it applies.
+def on_clock_tick(node, callback, period):
+    """Have ``node``'s clock thread call ``callback()`` at the first /clock message of each
+    ``period`` [s] of simulated time (``PeriodSchedule``), after the message is applied.
 
     ``take_clock_in_a_thread(node)`` must have run. The callback runs on the clock thread
     (outside every callback group: what it shares needs a lock) while simulated time is
@@ -108,10 +139,11 @@ def on_clock_tick(node, callback):
     Raises:
         RuntimeError: when the node's /clock is not taken by a thread (call
             ``take_clock_in_a_thread`` first).
+        ValueError: when ``period`` is not a finite number > 0.
 
     """
     source = getattr(node, '_time_source', None)
     if type(source) is not _ThreadedTimeSource:
         raise RuntimeError('on_clock_tick needs the clock thread: call '
                            'take_clock_in_a_thread(node) first')
-    source._tick_callbacks.append(callback)
+    source._tick_callbacks.append((PeriodSchedule(period), callback))

@@ -339,12 +339,10 @@ class DigitTracker(Node):
             # at every /clock message (an rcl timer on the ROS clock is re-examined at each
             # time jump), about 14 % of a core for nothing (bench/tracker_cpu.py). A stop it
             # decides is handed to the executor, so the clock never waits for /ur5/stop.
-            self._check_period_ns = int(round(self._check_period * 1e9))
-            self._next_check_ns = None
             self._silence_stop = None
             self._silence_stop_request = self.create_guard_condition(
                 self._on_silence_stop, callback_group=checks)
-            on_clock_tick(self, self._on_clock_tick)
+            on_clock_tick(self, self._on_clock_tick, self._check_period)
             self.add_on_set_parameters_callback(self._refuse_clock_change)
         else:
             self.create_timer(self._check_period, self._on_silence_check,
@@ -702,11 +700,6 @@ class DigitTracker(Node):
     def _on_clock_tick(self):
         """The silence check in simulated time, on the clock thread (see __init__)."""
         now = self.get_clock().now()
-        now_ns = now.nanoseconds
-        due = self._next_check_ns
-        if due is not None and due - self._check_period_ns <= now_ns < due:
-            return          # not yet due (a clock that went back counts as due at once)
-        self._next_check_ns = (now_ns // self._check_period_ns + 1) * self._check_period_ns
         with self._lock:
             reason = self._report_silence(self._overdue(now), now)
             if reason is not None:
