@@ -30,12 +30,8 @@ CLOCK_RATE = 125.0
 FRAME_RATE = 60.0
 BANK = 16       # distinct noisy frames a sensor, sent in turn
 
-
-def process_cpu(pid):
-    """CPU time of process ``pid``, every thread, user + system [s]."""
-    with open(f'/proc/{pid}/stat') as f:
-        fields = f.read().rpartition(')')[2].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+sys.path[:0] = [str(ROOT / 'bench')]
+from trial_cpu import cpu_seconds  # noqa: E402  (the same /proc reading as the graph's)
 
 
 def main():
@@ -44,6 +40,8 @@ def main():
     parser.add_argument('--param', action='append', default=[], metavar='NAME:=VALUE',
                         help='another parameter of the tracker (repeatable)')
     args = parser.parse_args()
+    if not args.seconds > 0.0:
+        parser.error(f'--seconds must be > 0, got {args.seconds}')
 
     import rclpy
     from rclpy.qos import QoSProfile, QoSReliabilityPolicy
@@ -101,9 +99,9 @@ def main():
             if future is not None and future.done() and start_cpu is None:
                 if not future.result().success:
                     sys.exit(f'capture_reference refused: {future.result().message}')
-                start_cpu, start_sent, start_wall = process_cpu(tracker.pid), sent, now
+                start_cpu, start_sent, start_wall = cpu_seconds(tracker.pid), sent, now
             if start_cpu is not None and now - start_wall >= args.seconds:
-                cpu = process_cpu(tracker.pid) - start_cpu
+                cpu = cpu_seconds(tracker.pid) - start_cpu
                 frames_sent = 2 * (sent - start_sent)
                 print(f'digit_tracker: {cpu:.2f} s of CPU in {now - start_wall:.1f} s '
                       f'({100.0 * cpu / (now - start_wall):.1f} % of a core), '
