@@ -462,6 +462,11 @@ def test_silence_in_simulated_time_stops_as_silent(start_monitor):
 
 def test_dead_bridge_stops_as_silent_in_wall_time(start_monitor):
     bridge = start_monitor(wall_silence_timeout=1.0)
+    # Armed once and disarmed first, as before each descent of a trial: the silence check's
+    # timer, stopped while disarmed, must run again from the next arming.
+    bridge.armed_after()
+    assert bridge.arm(False).success
+    bridge.feed(0.3)
     bridge.armed_after()
     # Nothing is published any more, /clock neither: the bridge died right after arming.
     last_sent = time.monotonic()
